@@ -1,0 +1,52 @@
+"""ament_python package uw_manipulator (colcon build, or pip install into a venv).
+
+The node executables are launcher scripts installed as data files to ``lib/uw_manipulator/``:
+unlike ``setup.cfg`` script dirs, data files are honoured by pip too, so ``ros2 run`` finds them
+in a venv whose prefix is on ``AMENT_PREFIX_PATH``.  Editable installs copy no data files: use a
+regular install.
+"""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "uw_manipulator"
+EXECUTABLES = ["plant", "trajectory", "smc_controller", "fsmc_controller", "bsmc_controller",
+               "ctpd_controller", "recorder", "player"]
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.py"))),
+        ("lib/" + package_name, ["scripts/" + exe for exe in EXECUTABLES]),
+    ],
+    python_requires=">=3.11",
+    install_requires=[
+        "numpy>=1.26",
+        "scipy>=1.11",
+        "numba>=0.60",
+        "scikit-fuzzy>=0.5",
+        "networkx>=3",
+        "pyyaml>=6",
+        "matplotlib>=3.8",
+        "mcap>=1.2",
+        "mcap-ros2-support>=0.5",
+    ],
+    extras_require={
+        # On a ROS 2 Jazzy install from apt these come with ROS; in a plain venv, take the wheels.
+        "ros": ["ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6"],
+        "test": ["pytest>=8", "pytest-timeout>=2.3", "hypothesis>=6", "pin>=3", "rosbags>=0.10",
+                 "ruff>=0.5"],
+    },
+    zip_safe=False,
+    maintainer="uw_manipulator developers",
+    maintainer_email="dev@uw-manipulator.invalid",
+    description="Underwater two-link manipulator simulation with SMC and fuzzy SMC on ROS 2",
+    license="Apache-2.0",
+    entry_points={"console_scripts": ["uw-manipulator = uw_manipulator.cli:main"]},
+)

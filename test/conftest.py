@@ -1,0 +1,22 @@
+"""Shared fixtures: random states and the paper's arm."""
+
+import numpy as np
+import pytest
+
+from uw_manipulator.model import ArmModel
+from uw_manipulator.params import ArmParams
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20231216)
+
+
+@pytest.fixture
+def paper_model():
+    return ArmModel(ArmParams())
+
+
+def random_states(rng, n, qmax=np.pi, vmax=6.0):
+    """n random (θ, θ̇) pairs."""
+    return rng.uniform(-qmax, qmax, (n, 2)), rng.uniform(-vmax, vmax, (n, 2))

@@ -1,0 +1,41 @@
+"""`uw-manipulator simulate` from the command line."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+from uw_manipulator.paths import SOURCE_ROOT
+from uw_manipulator.simulator import SimResult
+
+PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "uw_manipulator.cli", *args],
+                          capture_output=True, text=True, timeout=300, **kw)
+
+
+def test_simulate_writes_csv_and_npz(tmp_path):
+    for ext in ("csv", "npz"):
+        out = tmp_path / f"run.{ext}"
+        r = cli("simulate", "--controller", "fsmc", "--params", PAPER, "--duration", "2",
+                "--out", str(out))
+        assert r.returncode == 0, r.stderr
+        res = SimResult.load(out)
+        assert len(res.t) == 2000 and res.t[-1] == 1.999
+        assert np.abs(res.error[-1]).max() < 0.2
+    assert "fsmc: 2000 steps" in r.stdout
+
+
+def test_simulate_error_is_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant:\n  ros__parameters:\n    dt: -1.0\n")
+    r = cli("simulate", "--controller", "smc", "--params", PAPER, "--params", str(bad))
+    assert r.returncode == 1
+    assert r.stderr.count("\n") == 1 and "'dt'" in r.stderr
+
+
+def test_help():
+    r = cli("--help")
+    assert r.returncode == 0 and "simulate" in r.stdout

@@ -1,0 +1,72 @@
+"""The fuzzy engine against scikit-fuzzy's own ControlSystemSimulation."""
+
+import numpy as np
+import pytest
+
+from uw_manipulator.fuzzy import FuzzyEngine, FuzzySpec, PAPER_TABLE
+
+
+def _skfuzzy_outputs(engine, X):
+    sim = engine.to_skfuzzy()
+    sim.input["s"] = X[:, 0]
+    sim.input["sdot"] = X[:, 1]
+    sim.compute()
+    return np.asarray(sim.output["tau_f"])
+
+
+def _inputs(rng, n):
+    X = rng.uniform(-1.6, 1.6, (n, 2))          # about a third of them clipped
+    X[: n // 10] = np.round(X[: n // 10], 1)    # grid points and set centres exactly
+    X[n // 10: n // 5, 0] = rng.choice([-1, -0.5, 0, 0.5, 1], n // 10)
+    return X
+
+
+def test_equals_skfuzzy_on_2000_random_inputs(rng):
+    engine = FuzzyEngine()
+    X = _inputs(rng, 2400)
+    assert np.sum(np.abs(X) > 1) > 500
+    ours = np.array([engine.evaluate(a, b) for a, b in X])
+    np.testing.assert_allclose(ours, _skfuzzy_outputs(engine, X), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("spec", [
+    FuzzySpec(universe_points=51),
+    FuzzySpec(universe_points=1001, sigma_input=0.3, sigma_output=0.15),
+    FuzzySpec(table=tuple(tuple(reversed(r)) for r in PAPER_TABLE)),
+])
+def test_equals_skfuzzy_for_other_definitions(rng, spec):
+    engine = FuzzyEngine(spec)
+    X = _inputs(rng, 400)
+    ours = np.array([engine.evaluate(a, b) for a, b in X])
+    np.testing.assert_allclose(ours, _skfuzzy_outputs(engine, X), rtol=0, atol=1e-9)
+
+
+def test_output_range_matches_model_md():
+    engine = FuzzyEngine()
+    assert engine.evaluate(5, 5) == pytest.approx(0.83, abs=0.005)
+    assert engine.evaluate(-5, -5) == pytest.approx(-0.76, abs=0.005)
+    assert abs(engine.evaluate(0, 0)) < 1e-12
+    g, S = engine.control_surface(41)
+    assert S.max() < 0.84 and S.min() > -0.77
+
+
+def test_monotone_in_s_along_the_zero_sdot_line():
+    engine = FuzzyEngine()
+    vals = [engine.evaluate(s, 0.0) for s in np.linspace(-1, 1, 81)]
+    assert np.all(np.diff(vals) >= -1e-12)
+
+
+def test_lookup_surface_error_is_small_and_measured(rng):
+    engine = FuzzyEngine(lookup_points=201)
+    X = rng.uniform(-1.2, 1.2, (2000, 2))
+    err = max(abs(engine.evaluate_lookup(a, b) - engine.evaluate(a, b)) for a, b in X)
+    assert 0 < err < 0.02
+
+
+def test_spec_validation():
+    with pytest.raises(ValueError, match="universe_points"):
+        FuzzySpec(universe_points=2)
+    with pytest.raises(ValueError, match="table"):
+        FuzzySpec(table=(("NB",) * 5,) * 4)
+    with pytest.raises(ValueError, match="NM"):
+        FuzzySpec.from_flat_table(["NM"] * 25)

@@ -1,0 +1,422 @@
+"""Compiled numerical kernels shared by the offline simulator and the ROS nodes.
+
+Everything here is plain Python on floats and NumPy arrays, compiled with numba.  The offline
+simulator and the lockstep ROS graph call exactly these functions, so they agree to the last bit.
+Set ``NUMBA_DISABLE_JIT=1`` to run the same code interpreted (slow, for debugging).
+
+Packed model vector ``P`` (see :func:`uw_manipulator.params.ArmParams.packed`):
+
+====  =========================================================  ======
+idx   meaning                                                    unit
+====  =========================================================  ======
+0, 1  link lengths l1, l2                                        m
+2, 3  rigid point masses m1, m2                                  kg
+4, 5  added mass per unit length m_a1, m_a2 (0 when switched off) kg/m
+6, 7  drag coefficients k_i = ½ ρ Cd D_i (0 when switched off)   kg/m²
+8, 9  net weights g·mn_i (0 when gravity is off)                 N
+10,11 uniform current (w_x, w_y)                                 m/s
+====  =========================================================  ======
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+N_PACKED = 12
+
+
+@njit(cache=True)
+def drag_integrals(a, b, length):
+    """Exact ``I0 = ∫₀ᴸ u|u| dx`` and ``I1 = ∫₀ᴸ u|u| x dx`` for ``u = a + b x``.
+
+    The integrand has a kink where ``u`` changes sign, so the interval is split at the root
+    and each piece integrated in closed form (MODEL.md, Water resistance).
+    """
+    x0 = length
+    if b != 0.0:
+        r = -a / b
+        if 0.0 < r < length:
+            x0 = r
+    i0 = 0.0
+    i1 = 0.0
+    lo = 0.0
+    for piece in range(2):
+        hi = x0 if piece == 0 else length
+        if hi > lo:
+            mid = a + b * (0.5 * (lo + hi))
+            sgn = 1.0 if mid > 0.0 else (-1.0 if mid < 0.0 else 0.0)
+            bb = b * b
+            ab = a * b
+            aa = a * a
+            p0h = bb * hi * hi * hi / 3.0 + ab * hi * hi + aa * hi
+            p0l = bb * lo * lo * lo / 3.0 + ab * lo * lo + aa * lo
+            p1h = bb * hi ** 4 / 4.0 + 2.0 * ab * hi ** 3 / 3.0 + aa * hi * hi / 2.0
+            p1l = bb * lo ** 4 / 4.0 + 2.0 * ab * lo ** 3 / 3.0 + aa * lo * lo / 2.0
+            i0 += sgn * (p0h - p0l)
+            i1 += sgn * (p1h - p1l)
+        lo = hi
+    return i0, i1
+
+
+@njit(cache=True)
+def mass_terms(P, q2):
+    """Rigid and added-mass inertia entries (M11, M12, M22) in kg·m²."""
+    l1 = P[0]
+    l2 = P[1]
+    m2 = P[3]
+    ma1 = P[4]
+    ma2 = P[5]
+    c2 = math.cos(q2)
+    r11 = (P[2] + m2) * l1 * l1 + m2 * l2 * l2 + 2.0 * m2 * l1 * l2 * c2
+    r12 = m2 * l2 * (l2 + l1 * c2)
+    r22 = m2 * l2 * l2
+    a11 = (ma1 * l1 ** 3 / 3.0
+           + ma2 * (l1 * l1 * l2 * c2 * c2 + l1 * l2 * l2 * c2 + l2 ** 3 / 3.0))
+    a12 = ma2 * l2 * l2 * (3.0 * l1 * c2 + 2.0 * l2) / 6.0
+    a22 = ma2 * l2 ** 3 / 3.0
+    return r11 + a11, r12 + a12, r22 + a22
+
+
+@njit(cache=True)
+def velocity_terms(P, q2, d1, d2):
+    """Coriolis/centripetal vector c = c_rigid + c_added (N·m)."""
+    l1 = P[0]
+    l2 = P[1]
+    s2 = math.sin(q2)
+    c2 = math.cos(q2)
+    hr = P[3] * l1 * l2 * s2
+    ha = 0.5 * P[5] * l1 * l2 * s2
+    c1 = (-hr * d2 * (2.0 * d1 + d2)
+          - ha * d2 * (4.0 * l1 * c2 * d1 + 2.0 * l2 * d1 + l2 * d2))
+    cc2 = hr * d1 * d1 + ha * d1 * d1 * (2.0 * l1 * c2 + l2)
+    return c1, cc2
+
+
+@njit(cache=True)
+def gravity_terms(P, q1, q2):
+    """Net-weight (gravity minus buoyancy) torques G (N·m)."""
+    c1 = math.cos(q1)
+    c12 = math.cos(q1 + q2)
+    g2 = P[9] * P[1] * c12
+    return (P[8] + P[9]) * P[0] * c1 + g2, g2
+
+
+@njit(cache=True)
+def drag_terms(P, q1, q2, d1, d2):
+    """Morison drag torques τ_w (N·m), exact along both links, with uniform current."""
+    k1 = P[6]
+    k2 = P[7]
+    if k1 == 0.0 and k2 == 0.0:
+        return 0.0, 0.0
+    l1 = P[0]
+    l2 = P[1]
+    wx = P[10]
+    wy = P[11]
+    # Normal of each link (unit, +90° from the link axis); the current's normal component
+    # is subtracted from the element's normal speed.
+    s1 = math.sin(q1)
+    c1 = math.cos(q1)
+    s12 = math.sin(q1 + q2)
+    c12 = math.cos(q1 + q2)
+    w1 = -wx * s1 + wy * c1
+    w2 = -wx * s12 + wy * c12
+    _, j1 = drag_integrals(-w1, d1, l1)
+    c2 = math.cos(q2)
+    i0, i1 = drag_integrals(l1 * d1 * c2 - w2, d1 + d2, l2)
+    return k1 * j1 + k2 * (l1 * c2 * i0 + i1), k2 * i1
+
+
+@njit(cache=True)
+def disturbance(D, t):
+    """External torque τ_d(t) = Σ a·sin(ω t + φ) per joint; rows of D are (joint, a, ω, φ)."""
+    t1 = 0.0
+    t2 = 0.0
+    for r in range(D.shape[0]):
+        v = D[r, 1] * math.sin(D[r, 2] * t + D[r, 3])
+        if D[r, 0] == 0.0:
+            t1 += v
+        else:
+            t2 += v
+    return t1, t2
+
+
+@njit(cache=True)
+def accel(P, D, t, q1, q2, d1, d2, tau1, tau2):
+    """Forward dynamics: θ̈ (rad/s²) from M θ̈ + c + G + τ_w + τ_d = τ."""
+    m11, m12, m22 = mass_terms(P, q2)
+    c1, c2 = velocity_terms(P, q2, d1, d2)
+    g1, g2 = gravity_terms(P, q1, q2)
+    w1, w2 = drag_terms(P, q1, q2, d1, d2)
+    td1, td2 = disturbance(D, t)
+    r1 = tau1 - td1 - c1 - g1 - w1
+    r2 = tau2 - td2 - c2 - g2 - w2
+    det = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@njit(cache=True)
+def inverse(P, q1, q2, d1, d2, a1, a2):
+    """Inverse dynamics without disturbance: τ = M θ̈ + c + G + τ_w (N·m)."""
+    m11, m12, m22 = mass_terms(P, q2)
+    c1, c2 = velocity_terms(P, q2, d1, d2)
+    g1, g2 = gravity_terms(P, q1, q2)
+    w1, w2 = drag_terms(P, q1, q2, d1, d2)
+    return m11 * a1 + m12 * a2 + c1 + g1 + w1, m12 * a1 + m22 * a2 + c2 + g2 + w2
+
+
+@njit(cache=True)
+def integrate(P, D, x, tau1, tau2, t0, h, n):
+    """Advance the state ``x = [θ1, θ2, θ̇1, θ̇2]`` in place by ``n`` RK4 steps of ``h`` seconds
+    under a constant (zero-order-hold) torque."""
+    q1 = x[0]
+    q2 = x[1]
+    d1 = x[2]
+    d2 = x[3]
+    for i in range(n):
+        t = t0 + i * h
+        hh = 0.5 * h
+        a1, b1 = accel(P, D, t, q1, q2, d1, d2, tau1, tau2)
+        a2, b2 = accel(P, D, t + hh, q1 + hh * d1, q2 + hh * d2,
+                       d1 + hh * a1, d2 + hh * b1, tau1, tau2)
+        e1 = d1 + hh * a1
+        e2 = d2 + hh * b1
+        a3, b3 = accel(P, D, t + hh, q1 + hh * e1, q2 + hh * e2,
+                       d1 + hh * a2, d2 + hh * b2, tau1, tau2)
+        f1 = d1 + hh * a2
+        f2 = d2 + hh * b2
+        a4, b4 = accel(P, D, t + h, q1 + h * f1, q2 + h * f2,
+                       d1 + h * a3, d2 + h * b3, tau1, tau2)
+        g1 = d1 + h * a3
+        g2 = d2 + h * b3
+        q1 = q1 + h / 6.0 * (d1 + 2.0 * e1 + 2.0 * f1 + g1)
+        q2 = q2 + h / 6.0 * (d2 + 2.0 * e2 + 2.0 * f2 + g2)
+        d1 = d1 + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        d2 = d2 + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+    x[0] = q1
+    x[1] = q2
+    x[2] = d1
+    x[3] = d2
+
+
+# ---------------------------------------------------------------------------------------------
+# Fuzzy inference: a faithful, allocation-light copy of scikit-fuzzy's Mamdani pipeline
+# (interpolated fuzzification, min AND, max accumulation, clip implication with the cut points
+# inserted into the output universe, piecewise-exact centroid).
+# ---------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _aggregate_at(MO, cut, i, xi, x):
+    """Aggregated output membership at ``x`` inside grid segment ``i`` (np.interp's formula)."""
+    v = 0.0
+    for k in range(MO.shape[0]):
+        f0 = MO[k, i]
+        up = (MO[k, i + 1] - f0) / (xi[1] - xi[0]) * (x - xi[0]) + f0
+        m = min(cut[k], up)
+        if m > v:
+            v = m
+    return v
+
+
+@njit(cache=True)
+def _centroid_piece(x1, x2, y1, y2):
+    """Moment·area and area of one linear piece (skfuzzy's centroid, term by term)."""
+    if (y1 == 0.0 and y2 == 0.0) or x1 == x2:
+        return 0.0, 0.0
+    if y1 == y2:
+        mom = 0.5 * (x1 + x2)
+        area = (x2 - x1) * y1
+    elif y1 == 0.0:
+        mom = 2.0 / 3.0 * (x2 - x1) + x1
+        area = 0.5 * (x2 - x1) * y2
+    elif y2 == 0.0:
+        mom = 1.0 / 3.0 * (x2 - x1) + x1
+        area = 0.5 * (x2 - x1) * y1
+    else:
+        mom = (2.0 / 3.0 * (x2 - x1) * (y2 + 0.5 * y1)) / (y1 + y2) + x1
+        area = 0.5 * (x2 - x1) * (y1 + y2)
+    return mom * area, area
+
+
+@njit(cache=True)
+def fuzzy_eval(U, MS, MD, MO, table, x, y):
+    """Crisp Mamdani output for normalised inputs ``x`` (s) and ``y`` (ṡ), both clipped to U.
+
+    ``MS``, ``MD``, ``MO`` are (n_sets, len(U)) sampled membership functions of the two inputs
+    and the output; ``table[i, j]`` is the output set for s-set ``i`` and ṡ-set ``j``.
+
+    Same result as scikit-fuzzy's ``ControlSystemSimulation``: interpolated fuzzification, min
+    AND, max accumulation, clip implication with the points where each clipped set crosses its
+    cut inserted into the output universe, and the piecewise-exact centroid.  The merged universe
+    is walked segment by segment instead of being built and sorted.
+    """
+    nset = MS.shape[0]
+    nout = MO.shape[0]
+    n = U.shape[0]
+    x = min(max(x, U[0]), U[n - 1])
+    y = min(max(y, U[0]), U[n - 1])
+    mu_s = np.empty(nset)
+    mu_d = np.empty(nset)
+    for i in range(nset):
+        mu_s[i] = np.interp(x, U, MS[i])
+        mu_d[i] = np.interp(y, U, MD[i])
+    cut = np.zeros(nout)
+    for i in range(nset):
+        for j in range(nset):
+            w = min(mu_s[i], mu_d[j])
+            k = table[i, j]
+            if w > cut[k]:
+                cut[k] = w
+    pts = np.empty(nout)
+    xi = np.empty(2)
+    num = 0.0
+    den = 0.0
+    px = U[0]
+    py = _aggregate_at(MO, cut, 0, U[0:2], U[0])
+    for i in range(n - 1):
+        xi[0] = U[i]
+        xi[1] = U[i + 1]
+        # Cut crossings inside this segment (skfuzzy's _interp_universe_fast), sorted.
+        m = 0
+        for k in range(nout):
+            c = cut[k]
+            f0 = MO[k, i]
+            f1 = MO[k, i + 1]
+            if c == 0.0:
+                flip = (f0 > 0.0) != (f1 > 0.0)
+            else:
+                flip = (f0 >= c) != (f1 >= c)
+            if flip:
+                p = U[i] + (c - f0) * (U[i + 1] - U[i]) / (f1 - f0)
+                p = min(max(p, U[i]), U[i + 1])
+                j = m
+                while j > 0 and pts[j - 1] > p:
+                    pts[j] = pts[j - 1]
+                    j -= 1
+                pts[j] = p
+                m += 1
+        for j in range(m + 1):
+            qx = pts[j] if j < m else U[i + 1]
+            if qx == px:
+                continue
+            if j < m:
+                qy = _aggregate_at(MO, cut, i, xi, qx)
+            else:
+                # Grid points take the exact sampled values, as np.interp returns them.
+                qy = 0.0
+                for k in range(nout):
+                    v = min(cut[k], MO[k, i + 1])
+                    if v > qy:
+                        qy = v
+            a, b = _centroid_piece(px, qx, py, qy)
+            num += a
+            den += b
+            px = qx
+            py = qy
+    return num / max(den, np.finfo(np.float64).eps)
+
+
+@njit(cache=True)
+def centroid(xs, mf):
+    """Centroid of a piecewise-linear membership function sampled at ``xs`` (sorted)."""
+    num = 0.0
+    den = 0.0
+    for i in range(1, xs.shape[0]):
+        a, b = _centroid_piece(xs[i - 1], xs[i], mf[i - 1], mf[i])
+        num += a
+        den += b
+    return num / max(den, np.finfo(np.float64).eps)
+
+
+@njit(cache=True)
+def surface_eval(grid, S, x, y):
+    """Bilinear interpolation of a precomputed fuzzy control surface ``S`` on ``grid``²."""
+    n = grid.shape[0]
+    lo = grid[0]
+    step = (grid[n - 1] - lo) / (n - 1)
+    x = min(max(x, lo), grid[n - 1])
+    y = min(max(y, lo), grid[n - 1])
+    fi = (x - lo) / step
+    fj = (y - lo) / step
+    i = min(int(fi), n - 2)
+    j = min(int(fj), n - 2)
+    u = fi - i
+    v = fj - j
+    return ((1.0 - u) * (1.0 - v) * S[i, j] + u * (1.0 - v) * S[i + 1, j]
+            + (1.0 - u) * v * S[i, j + 1] + u * v * S[i + 1, j + 1])
+
+
+# ---------------------------------------------------------------------------------------------
+# Controllers (MODEL.md, Control law).  One kernel serves SMC (sign), boundary-layer SMC (sat),
+# FSMC (fuzzy) and computed-torque PD so that every controller shares the sampled-data details.
+# ---------------------------------------------------------------------------------------------
+
+MODE_SIGN = 0
+MODE_SAT = 1
+MODE_FUZZY = 2
+MODE_CTPD = 3
+
+# Layout of the gain vector G used by control_step.
+G_KP, G_KI, G_KD, G_EPS, G_PHI, G_SS, G_SD, G_TMAX = 0, 2, 4, 6, 8, 10, 12, 14
+N_GAINS = 16
+# Layout of the output vector: s, ṡ, τ_eq, τ_sw, τ_f, τ (2 each).
+N_OUT = 12
+# Controller memory: ∫e (2), previous s (2), started flag.
+N_MEM = 5
+
+
+@njit(cache=True)
+def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
+                 U, MS, MD, MO, table, grid, S, use_surface, out):
+    """One sampled control update; writes τ and the internals into ``out``.
+
+    ``mem`` holds the controller's memory and is updated in place.  Returns nothing; ``out[10:12]``
+    is the commanded torque in N·m.
+    """
+    for j in range(2):
+        e = qd[j] - q[j]
+        ed = dqd[j] - dq[j]
+        mem[j] += dt * e
+        if mode == MODE_CTPD:
+            # Kp in G_KP, Kv in G_KD: a = θ̈d + Kv ė + Kp e
+            out[j] = 0.0
+            out[2 + j] = 0.0
+            out[4 + j] = ddqd[j] + G[G_KD + j] * ed + G[G_KP + j] * e
+            continue
+        s = G[G_KP + j] * e + G[G_KI + j] * mem[j] + G[G_KD + j] * ed
+        sd = 0.0
+        if mem[4] != 0.0:
+            sd = (s - mem[2 + j]) / dt
+        mem[2 + j] = s
+        out[j] = s
+        out[2 + j] = sd
+        # reference acceleration of the equivalent control: θ̈d + kd⁻¹ (kp ė + ki e)
+        out[4 + j] = ddqd[j] + (G[G_KP + j] * ed + G[G_KI + j] * e) / G[G_KD + j]
+    mem[4] = 1.0
+    if use_model:
+        t1, t2 = inverse(Pn, q[0], q[1], dq[0], dq[1], out[4], out[5])
+    else:
+        t1, t2 = 0.0, 0.0
+    out[4] = t1
+    out[5] = t2
+    for j in range(2):
+        sw = 0.0
+        tf = 0.0
+        s = out[j]
+        if mode == MODE_SIGN:
+            sw = G[G_EPS + j] * (1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
+        elif mode == MODE_SAT:
+            r = s / G[G_PHI + j]
+            sw = G[G_EPS + j] * min(max(r, -1.0), 1.0)
+        elif mode == MODE_FUZZY:
+            xs = s / G[G_SS + j]
+            xd = out[2 + j] / G[G_SD + j]
+            if use_surface:
+                tf = surface_eval(grid, S, xs, xd)
+            else:
+                tf = fuzzy_eval(U, MS, MD, MO, table, xs, xd)
+            sw = G[G_EPS + j] * tf
+        out[6 + j] = sw
+        out[8 + j] = tf
+        lim = G[G_TMAX + j]
+        out[10 + j] = min(max(out[4 + j] + sw, -lim), lim)

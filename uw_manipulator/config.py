@@ -1,0 +1,408 @@
+"""Parameter schema shared by the ROS nodes and the offline command line (no rclpy here).
+
+Each node's parameters are declared once, in :data:`SCHEMAS`, with default, description, unit,
+range and whether a change at runtime is safe.  The nodes declare ROS parameters from these
+entries; ``uw-manipulator simulate`` reads the same ROS parameter YAML through :func:`load_yaml`
+and builds the same core objects with the ``build_*`` functions.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import yaml
+
+from uw_manipulator.controllers import (SMC, BoundaryLayerSMC, ComputedTorquePD, Controller,
+                                        FSMC)
+from uw_manipulator.fuzzy import HALF_HEIGHT_SIGMA, PAPER_TABLE, SET_NAMES, FuzzySpec
+from uw_manipulator.model import ArmModel
+from uw_manipulator.params import PAPER_AREA, ArmParams
+from uw_manipulator.trajectories import (PRESETS, ConstantTrajectory, QuinticTrajectory,
+                                         SinusoidTrajectory, Trajectory)
+
+
+class ParameterError(ValueError):
+    """A parameter value outside what is allowed; the message names parameter, value, range."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter.
+
+    ``default`` fixes the type (bool, int, float, str, list of float, list of str).  ``lo``/``hi``
+    bound numbers (each element for arrays); ``length`` or ``multiple_of`` constrain arrays;
+    ``choices`` constrain strings; ``runtime`` marks changes that are safe while running.
+    """
+
+    name: str
+    default: object
+    description: str
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple | None = None
+    length: int | None = None
+    multiple_of: int | None = None
+    runtime: bool = False
+
+    @property
+    def kind(self) -> str:
+        d = self.default
+        if isinstance(d, bool):
+            return "bool"
+        if isinstance(d, int):
+            return "int"
+        if isinstance(d, float):
+            return "double"
+        if isinstance(d, str):
+            return "string"
+        if isinstance(d, (list, tuple)) and d and isinstance(d[0], str):
+            return "string_array"
+        return "double_array"
+
+    def allowed(self) -> str:
+        """Human-readable statement of what is allowed."""
+        parts = []
+        if self.choices:
+            parts.append("one of " + ", ".join(repr(c) for c in self.choices))
+        if self.lo is not None or self.hi is not None:
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            parts.append(f"{'(' if self.lo_open else '['}{lo}, {hi}]")
+        if self.length is not None:
+            parts.append(f"exactly {self.length} values")
+        if self.multiple_of is not None:
+            parts.append(f"a multiple of {self.multiple_of} values")
+        if not parts:
+            parts.append(f"a {self.kind}")
+        return "; ".join(parts) + (f" ({self.unit})" if self.unit else "")
+
+    def check(self, value):
+        """Return the value normalised to the declared type, or raise :class:`ParameterError`."""
+        def fail():
+            raise ParameterError(f"parameter '{self.name}' = {value!r} is not allowed: "
+                                 f"expected {self.allowed()}")
+        kind = self.kind
+        if kind == "bool":
+            if not isinstance(value, bool):
+                fail()
+            return value
+        if kind == "string":
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                fail()
+            return value
+        if kind == "string_array":
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                fail()
+            self._check_len(value, fail)
+            if self.choices and any(v not in self.choices for v in value):
+                fail()
+            return list(value)
+        if kind in ("int", "double"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                fail()
+            if kind == "int" and not float(value).is_integer():
+                fail()
+            self._check_num(value, fail)
+            return int(value) if kind == "int" else float(value)
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or
+                                                       not isinstance(v, (int, float))
+                                                       for v in value):
+            fail()
+        self._check_len(value, fail)
+        for v in value:
+            self._check_num(v, fail)
+        return [float(v) for v in value]
+
+    def _check_len(self, value, fail):
+        if self.length is not None and len(value) != self.length:
+            fail()
+        if self.multiple_of is not None and len(value) % self.multiple_of:
+            fail()
+
+    def _check_num(self, v, fail):
+        if math.isnan(v) or math.isinf(v):
+            fail()
+        if self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo)):
+            fail()
+        if self.hi is not None and v > self.hi:
+            fail()
+
+
+def _arm_params(prefix: str, runtime: bool = False) -> list[Param]:
+    """Physical parameters of an arm (the plant's, or a controller's nominal model)."""
+    a = ArmParams()
+    p = prefix
+    return [
+        Param(p + "m1", a.m1, "point mass at the end of link 1", "kg", 0, 1e4, True),
+        Param(p + "m2", a.m2, "point mass at the end of link 2", "kg", 0, 1e4, True),
+        Param(p + "l1", a.l1, "length of link 1", "m", 0, 100, True),
+        Param(p + "l2", a.l2, "length of link 2", "m", 0, 100, True),
+        Param(p + "diameter1", a.diameter1, "diameter of link 1 (drag, added mass)", "m", 0, 10,
+              True),
+        Param(p + "diameter2", a.diameter2, "diameter of link 2 (drag, added mass)", "m", 0, 10,
+              True),
+        Param(p + "area1", PAPER_AREA, "cross-section of link 1 for its displaced volume; "
+              "0 means pi*diameter1^2/4", "m^2", 0, 100),
+        Param(p + "area2", PAPER_AREA, "cross-section of link 2 for its displaced volume; "
+              "0 means pi*diameter2^2/4", "m^2", 0, 100),
+        Param(p + "rho", a.rho, "water density", "kg/m^3", 0, 1e5),
+        Param(p + "cd", a.cd, "Morison drag coefficient", "", 0, 100),
+        Param(p + "cm", a.cm, "added-mass coefficient", "", 0, 100),
+        Param(p + "g", a.g, "gravitational acceleration", "m/s^2", 0, 100),
+        Param(p + "drag", True, "include Morison drag"),
+        Param(p + "added_mass", True, "include added mass"),
+        Param(p + "buoyancy", True, "include buoyancy (net weight m - rho V)"),
+        Param(p + "gravity", True, "include gravity"),
+        Param(p + "current", [0.0, 0.0], "uniform water velocity (w_x, w_y)", "m/s", -100, 100,
+              length=2),
+    ]
+
+
+_DT = Param("dt", 1e-3, "control period and plant step T_s", "s", 0, 1.0, True)
+
+PLANT = [
+    _DT,
+    Param("substeps", 0, "RK4 substeps per step; 0 picks the fewest with substep <= 0.25 ms",
+          "", 0, 100000),
+    Param("duration", 10.0, "simulated time after which the plant stops; 0 runs forever", "s",
+          0, 1e7),
+    Param("mode", "lockstep", "lockstep: wait for one command per state; realtime: step on a "
+          "wall timer with the last command held", choices=("lockstep", "realtime")),
+    Param("command_timeout", 5.0, "lockstep: wall time to wait for a command before failing",
+          "s", 0, 3600, True),
+    Param("startup_timeout", 60.0, "wall time to wait for controller and subscribers at start",
+          "s", 0, 3600, True),
+    Param("startup_subscribers", 1, "lockstep: number of /joint_states subscriptions to wait "
+          "for before the first step (controller, plus recorder when recording)", "", 1, 100),
+    Param("initial_position", [0.0, 0.0], "initial joint angles", "rad", -100, 100, length=2),
+    Param("initial_velocity", [0.0, 0.0], "initial joint rates", "rad/s", -1e4, 1e4, length=2),
+    *_arm_params(""),
+    Param("disturbance", [], "external torque terms, 4 numbers each: joint (1|2), amplitude "
+          "N·m, omega rad/s, phase rad; tau_d = sum a*sin(omega t + phase)", "", -1e9, 1e9,
+          multiple_of=4),
+    Param("max_command", 1e6, "commands with any |tau| above this are rejected", "N·m", 0, 1e12,
+          True, runtime=True),
+    Param("on_bad_command", "hold", "torque after a rejected command: hold the last valid one "
+          "or apply zero", choices=("hold", "zero"), runtime=True),
+    Param("publish_breakdown", True, "publish drag, added-mass and net-weight torques on ~/"),
+    Param("publish_markers", True, "publish a visualization_msgs/MarkerArray of the arm"),
+]
+
+TRAJECTORY = [
+    Param("preset", "section42", "section41 / section42 (the paper's), or sinusoid, constant, "
+          "quintic built from the parameters below",
+          choices=("section41", "section42", "sinusoid", "constant", "quintic")),
+    Param("joint1_terms", [1.0, 1.0, 0.0], "sinusoid: (amplitude rad, omega rad/s, phase rad) "
+          "triples for joint 1", "", -1e6, 1e6, multiple_of=3),
+    Param("joint2_terms", [1.0, 1.0, 0.0], "sinusoid: triples for joint 2", "", -1e6, 1e6,
+          multiple_of=3),
+    Param("offset", [0.0, 0.0], "sinusoid: constant part per joint", "rad", -100, 100, length=2),
+    Param("hold_position", [0.0, 0.0], "constant: pose to hold", "rad", -100, 100, length=2),
+    Param("start", [0.0, 0.0], "quintic: start pose", "rad", -100, 100, length=2),
+    Param("goal", [1.0, 1.0], "quintic: goal pose", "rad", -100, 100, length=2),
+    Param("t_start", 0.0, "quintic: start time of the move", "s", 0, 1e7),
+    Param("move_duration", 2.0, "quintic: duration of the move", "s", 0, 1e7, True),
+]
+
+_GAINS = [
+    _DT,
+    Param("kp", [50.0, 50.0], "sliding surface proportional gain per joint", "1/s", 0, 1e9,
+          True, length=2, runtime=True),
+    Param("ki", [20.0, 20.0], "sliding surface integral gain per joint", "1/s^2", 0, 1e9,
+          length=2, runtime=True),
+    Param("kd", [5.0, 5.0], "sliding surface derivative gain per joint", "", 0, 1e9, True,
+          length=2, runtime=True),
+]
+_COMMON = [
+    Param("tau_max", [0.0, 0.0], "torque limit per joint; 0 means none", "N·m", 0, 1e12,
+          length=2, runtime=True),
+    Param("use_nominal_model", True, "include the model term (tau_eq) from the nominal model"),
+    *_arm_params("nominal."),
+]
+
+SMC_CONTROLLER = [*_GAINS, Param("epsilon", [3500.0, 2500.0], "switching gain eps_sw per joint",
+                                 "N·m", 0, 1e12, length=2, runtime=True), *_COMMON]
+BSMC_CONTROLLER = [*_GAINS, Param("epsilon", [3500.0, 2500.0], "switching gain per joint",
+                                  "N·m", 0, 1e12, length=2, runtime=True),
+                   Param("boundary_layer", [200.0, 200.0], "boundary-layer width phi per "
+                         "joint", "", 0, 1e12, True, length=2, runtime=True), *_COMMON]
+FSMC_CONTROLLER = [
+    *_GAINS,
+    Param("epsilon", [1000.0, 750.0], "fuzzy output gain eps_f per joint", "N·m", 0, 1e12,
+          length=2, runtime=True),
+    Param("s_scale", [30.0, 30.0], "normalisation S_s of s per joint", "", 0, 1e12, True,
+          length=2, runtime=True),
+    Param("sdot_scale", [1e5, 1e5], "normalisation S_sdot of ds/dt per joint", "1/s", 0, 1e15,
+          True, length=2, runtime=True),
+    Param("fuzzy.universe_points", 201, "samples of the universe [-1, 1]", "", 3, 100001),
+    Param("fuzzy.sigma_input", HALF_HEIGHT_SIGMA, "width of the input Gaussian sets", "", 0,
+          100, True),
+    Param("fuzzy.sigma_output", HALF_HEIGHT_SIGMA, "width of the output Gaussian sets", "", 0,
+          100, True),
+    Param("fuzzy.rules", [c for row in PAPER_TABLE for c in row], "25 output sets, rows s = "
+          "NB..PB, columns sdot = NB..PB", choices=SET_NAMES, length=25),
+    Param("fuzzy.lookup_points", 0, "0: exact inference; n > 2: bilinear lookup surface of n x n",
+          "", 0, 5001),
+    *_COMMON,
+]
+CTPD_CONTROLLER = [
+    _DT,
+    Param("kp", [100.0, 100.0], "position gain per joint", "1/s^2", 0, 1e9, length=2,
+          runtime=True),
+    Param("kv", [20.0, 20.0], "velocity gain per joint", "1/s", 0, 1e9, length=2, runtime=True),
+    *_COMMON,
+]
+
+SCHEMAS = {
+    "plant": PLANT,
+    "trajectory": TRAJECTORY,
+    "smc_controller": SMC_CONTROLLER,
+    "fsmc_controller": FSMC_CONTROLLER,
+    "bsmc_controller": BSMC_CONTROLLER,
+    "ctpd_controller": CTPD_CONTROLLER,
+}
+CONTROLLER_NODES = {"smc": "smc_controller", "fsmc": "fsmc_controller",
+                    "bsmc": "bsmc_controller", "ctpd": "ctpd_controller"}
+
+
+def schema(node: str) -> dict[str, Param]:
+    return {p.name: p for p in SCHEMAS[node]}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + str(k)] = v
+    return out
+
+
+def _matches(pattern: str, node: str) -> bool:
+    """ROS parameter-file node keys: exact name, '/name', or wildcards '/**', '/*'."""
+    pat = pattern.lstrip("/")
+    if pat in ("**", "*"):
+        return True
+    rx = "^" + re.escape(pat).replace(r"\*\*", ".*").replace(r"\*", "[^/]*") + "$"
+    return re.match(rx, node) is not None
+
+
+def load_yaml(paths) -> dict[str, dict]:
+    """Read ROS 2 parameter files; returns ``{key: {param: value}}`` in file order, flattened."""
+    merged: dict[str, dict] = {}
+    for path in paths:
+        with open(path) as fh:
+            doc = yaml.safe_load(fh) or {}
+        if not isinstance(doc, dict):
+            raise ParameterError(f"{path}: not a ROS parameter file (top level is not a map)")
+        for key, body in doc.items():
+            if not isinstance(body, dict) or "ros__parameters" not in body:
+                raise ParameterError(f"{path}: section '{key}' has no ros__parameters")
+            merged.setdefault(str(key), {}).update(_flatten(body["ros__parameters"] or {}))
+    return merged
+
+
+def node_params(files: dict[str, dict], node: str, overrides: dict | None = None,
+                strict: bool = True) -> dict:
+    """Validated parameters of ``node``: defaults, then matching file sections, then overrides.
+
+    Unknown names in the node's own section are an error when ``strict`` (wildcard sections may
+    hold parameters meant for other nodes, such as ``use_sim_time``).
+    """
+    spec = schema(node)
+    values = {name: p.default for name, p in spec.items()}
+    for key, body in files.items():
+        if not _matches(key, node):
+            continue
+        for name, v in body.items():
+            if name in spec:
+                values[name] = v
+            elif strict and key.lstrip("/") == node and name != "use_sim_time":
+                raise ParameterError(f"parameter '{name}' is not a parameter of {node}; known: "
+                                     f"{', '.join(sorted(spec))}")
+    values.update(overrides or {})
+    return {name: spec[name].check(v) for name, v in values.items()}
+
+
+def _arm_from(values: dict, prefix: str = "") -> ArmParams:
+    get = lambda n: values[prefix + n]  # noqa: E731
+    return ArmParams(m1=get("m1"), m2=get("m2"), l1=get("l1"), l2=get("l2"),
+                     diameter1=get("diameter1"), diameter2=get("diameter2"),
+                     area1=get("area1") or None, area2=get("area2") or None, rho=get("rho"),
+                     cd=get("cd"), cm=get("cm"), g=get("g"), drag=get("drag"),
+                     added_mass=get("added_mass"), buoyancy=get("buoyancy"),
+                     gravity=get("gravity"), current=tuple(get("current")))
+
+
+def build_plant(values: dict) -> ArmModel:
+    """The plant model from validated ``plant`` parameters."""
+    dist = values["disturbance"]
+    terms = [dist[i:i + 4] for i in range(0, len(dist), 4)]
+    return ArmModel(_arm_from(values), disturbance=terms)
+
+
+def initial_state(values: dict) -> list[float]:
+    return list(values["initial_position"]) + list(values["initial_velocity"])
+
+
+def build_trajectory(values: dict) -> Trajectory:
+    """The trajectory from validated ``trajectory`` parameters."""
+    preset = values["preset"]
+    if preset in PRESETS:
+        return PRESETS[preset]
+    if preset == "constant":
+        return ConstantTrajectory(tuple(values["hold_position"]))
+    if preset == "quintic":
+        return QuinticTrajectory(tuple(values["start"]), tuple(values["goal"]),
+                                 values["t_start"], values["move_duration"])
+
+    def triples(v):
+        return tuple(tuple(v[i:i + 3]) for i in range(0, len(v), 3))
+    return SinusoidTrajectory((triples(values["joint1_terms"]), triples(values["joint2_terms"])),
+                              tuple(values["offset"]))
+
+
+def _limit(values):
+    return [v if v > 0 else math.inf for v in values["tau_max"]]
+
+
+def build_controller(kind: str, values: dict) -> Controller:
+    """A controller of ``kind`` (smc, fsmc, bsmc, ctpd) from its node's validated parameters."""
+    nominal = _arm_from(values, "nominal.") if values["use_nominal_model"] else None
+    common = dict(dt=values["dt"], nominal=nominal, tau_max=_limit(values))
+    if kind == "ctpd":
+        return ComputedTorquePD(kp=values["kp"], kv=values["kv"], **common)
+    gains = dict(kp=values["kp"], ki=values["ki"], kd=values["kd"], epsilon=values["epsilon"])
+    if kind == "smc":
+        return SMC(**gains, **common)
+    if kind == "bsmc":
+        return BoundaryLayerSMC(boundary_layer=values["boundary_layer"], **gains, **common)
+    if kind == "fsmc":
+        spec = FuzzySpec.from_flat_table(values["fuzzy.rules"],
+                                         universe_points=values["fuzzy.universe_points"],
+                                         sigma_input=values["fuzzy.sigma_input"],
+                                         sigma_output=values["fuzzy.sigma_output"])
+        lookup = values["fuzzy.lookup_points"]
+        if lookup and lookup < 3:
+            raise ParameterError(f"parameter 'fuzzy.lookup_points' = {lookup} is not allowed: "
+                                 "expected 0 or at least 3")
+        return FSMC(s_scale=values["s_scale"], sdot_scale=values["sdot_scale"], fuzzy=spec,
+                    lookup_points=lookup or None, **gains, **common)
+    raise ParameterError(f"unknown controller {kind!r}; expected one of "
+                         f"{', '.join(CONTROLLER_NODES)}")
+
+
+def runtime_gains(kind: str, values: dict) -> dict:
+    """The gains a running controller may change, from validated parameters."""
+    names = {"smc": ("kp", "ki", "kd", "epsilon"),
+             "bsmc": ("kp", "ki", "kd", "epsilon", "boundary_layer"),
+             "fsmc": ("kp", "ki", "kd", "epsilon", "s_scale", "sdot_scale"),
+             "ctpd": ("kp", "kv")}[kind]
+    out = {n: values[n] for n in names}
+    out["tau_max"] = _limit(values)
+    return out

@@ -1,0 +1,143 @@
+"""Mamdani fuzzy inference on (s, ṡ) for the FSMC switching term (MODEL.md, FSMC).
+
+Membership functions are sampled with scikit-fuzzy; evaluation runs a compiled copy of
+scikit-fuzzy's own pipeline, so :meth:`FuzzyEngine.evaluate` equals
+``skfuzzy.control.ControlSystemSimulation`` on the same definition (see :meth:`to_skfuzzy`),
+at a small fraction of the cost.  An optional bilinear lookup surface trades exactness for speed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import skfuzzy
+
+from uw_manipulator import _kernels as K
+
+SET_NAMES = ("NB", "NS", "ZO", "PS", "PB")
+#: σ such that neighbouring sets 0.5 apart cross at half height.
+HALF_HEIGHT_SIGMA = 0.5 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
+#: Paper Table 1 ("NM" read as NS), indexed [s set][ṡ set] with sets ordered NB..PB.
+PAPER_TABLE = (
+    ("NB", "NB", "NB", "NS", "ZO"),   # s = NB
+    ("NB", "NS", "NS", "ZO", "PS"),   # s = NS
+    ("NB", "NS", "ZO", "PS", "PB"),   # s = ZO
+    ("NS", "ZO", "PS", "PB", "PB"),   # s = PS
+    ("ZO", "PS", "PB", "PB", "PB"),   # s = PB
+)
+
+
+@dataclass(frozen=True)
+class FuzzySpec:
+    """Definition of the fuzzy system.
+
+    Parameters
+    ----------
+    universe_points : int
+        Samples of the universe [−1, 1] shared by both inputs and the output.
+    centers : tuple of float
+        Centres of the five Gaussian sets NB..PB.
+    sigma_input, sigma_output : float
+        Widths of the input and output sets.
+    table : tuple of tuple of str
+        Output set per (s set, ṡ set), sets named NB, NS, ZO, PS, PB.
+    """
+
+    universe_points: int = 201
+    centers: tuple = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    sigma_input: float = HALF_HEIGHT_SIGMA
+    sigma_output: float = HALF_HEIGHT_SIGMA
+    table: tuple = PAPER_TABLE
+
+    def __post_init__(self):
+        if not (isinstance(self.universe_points, int) and 3 <= self.universe_points <= 100001):
+            raise ValueError("FuzzySpec.universe_points must be an integer in [3, 100001] "
+                             f"(got {self.universe_points!r})")
+        if len(self.centers) != len(SET_NAMES):
+            raise ValueError(f"FuzzySpec.centers needs {len(SET_NAMES)} values")
+        for name in ("sigma_input", "sigma_output"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FuzzySpec.{name} must be > 0 (got {v!r})")
+        if len(self.table) != 5 or any(len(r) != 5 for r in self.table):
+            raise ValueError("FuzzySpec.table must be 5×5")
+        for row in self.table:
+            for c in row:
+                if c not in SET_NAMES:
+                    raise ValueError(f"FuzzySpec.table entry {c!r} is not one of {SET_NAMES}")
+
+    @classmethod
+    def from_flat_table(cls, flat, **kw) -> "FuzzySpec":
+        """Build from 25 set names row by row (s = NB first, ṡ = NB first)."""
+        flat = list(flat)
+        if len(flat) != 25:
+            raise ValueError(f"fuzzy rule table needs 25 entries (got {len(flat)})")
+        return cls(table=tuple(tuple(flat[5 * i:5 * i + 5]) for i in range(5)), **kw)
+
+
+class FuzzyEngine:
+    """Fast exact evaluation of a :class:`FuzzySpec`.
+
+    Parameters
+    ----------
+    spec : FuzzySpec, optional
+        The fuzzy system; defaults to the paper's.
+    lookup_points : int, optional
+        If given, also precompute a lookup surface of that many points per axis
+        for :meth:`evaluate_lookup`.
+    """
+
+    def __init__(self, spec: FuzzySpec | None = None, lookup_points: int | None = None):
+        self.spec = spec if spec is not None else FuzzySpec()
+        s = self.spec
+        self.universe = np.linspace(-1.0, 1.0, s.universe_points)
+        self.mf_input = np.array([skfuzzy.gaussmf(self.universe, c, s.sigma_input)
+                                  for c in s.centers])
+        self.mf_output = np.array([skfuzzy.gaussmf(self.universe, c, s.sigma_output)
+                                   for c in s.centers])
+        self.table = np.array([[SET_NAMES.index(c) for c in row] for row in s.table],
+                              dtype=np.int64)
+        self.grid = np.linspace(-1.0, 1.0, 2)
+        self.surface = np.zeros((2, 2))
+        if lookup_points:
+            self.grid, self.surface = self.control_surface(lookup_points)
+
+    def evaluate(self, s_norm: float, sdot_norm: float) -> float:
+        """Crisp output τ_f ∈ [−1, 1] for normalised inputs (clipped to [−1, 1])."""
+        return K.fuzzy_eval(self.universe, self.mf_input, self.mf_input, self.mf_output,
+                            self.table, float(s_norm), float(sdot_norm))
+
+    def evaluate_lookup(self, s_norm: float, sdot_norm: float) -> float:
+        """Bilinear interpolation of the precomputed control surface."""
+        if self.surface.shape[0] < 3:
+            raise RuntimeError("FuzzyEngine was built without lookup_points")
+        return K.surface_eval(self.grid, self.surface, float(s_norm), float(sdot_norm))
+
+    def control_surface(self, points: int = 101):
+        """τ_f on a ``points`` × ``points`` grid over [−1, 1]² (axis 0: s, axis 1: ṡ)."""
+        g = np.linspace(-1.0, 1.0, int(points))
+        S = np.array([[self.evaluate(a, b) for b in g] for a in g])
+        return g, S
+
+    def kernel_args(self):
+        """Arrays the compiled controller kernel needs."""
+        return (self.universe, self.mf_input, self.mf_input, self.mf_output, self.table,
+                self.grid, self.surface)
+
+    def to_skfuzzy(self):
+        """The same system as a ``skfuzzy.control.ControlSystemSimulation`` (for checks)."""
+        from skfuzzy import control as ctrl
+
+        s_var = ctrl.Antecedent(self.universe, "s")
+        d_var = ctrl.Antecedent(self.universe, "sdot")
+        out = ctrl.Consequent(self.universe, "tau_f", defuzzify_method="centroid")
+        for i, name in enumerate(SET_NAMES):
+            s_var[name] = self.mf_input[i]
+            d_var[name] = self.mf_input[i]
+            out[name] = self.mf_output[i]
+        rules = [ctrl.Rule(s_var[SET_NAMES[i]] & d_var[SET_NAMES[j]],
+                           out[SET_NAMES[self.table[i, j]]])
+                 for i in range(5) for j in range(5)]
+        return ctrl.ControlSystemSimulation(ctrl.ControlSystem(rules), cache=False)
