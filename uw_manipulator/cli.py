@@ -56,6 +56,61 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_node(args) -> int:
+    import importlib
+
+    if args.exe not in EXECUTABLES:
+        raise CliError(f"unknown executable {args.exe!r}; expected one of {', '.join(EXECUTABLES)}")
+    module = importlib.import_module(f"uw_manipulator.nodes.{args.exe}")
+    return module.main(args=[args.exe, *args.rest])
+
+
+class Progress:
+    """One status line: ``label  t / T s``; plain lines when stdout is not a terminal."""
+
+    def __init__(self, label: str, total: float | None):
+        self.label, self.total, self.last = label, total, -1.0
+        self.tty = sys.stdout.isatty()
+
+    def __call__(self, t: float):
+        if t - self.last < 0.999 and t != self.total:
+            return
+        self.last = t
+        total = f" / {self.total:g}" if self.total else ""
+        text = f"{self.label}: sim {t:.1f}{total} s"
+        print(("\r" + text) if self.tty else text, end="" if self.tty else "\n", flush=True)
+
+    def done(self, text: str):
+        print(("\r" if self.tty else "") + f"{self.label}: {text}", flush=True)
+
+
+def cmd_run(args) -> int:
+    import tempfile
+    from pathlib import Path
+
+    from uw_manipulator import config
+    from uw_manipulator.launcher import run_graph
+
+    files = _params_files(args.params)
+    plant_p = config.node_params(config.load_yaml(files), "plant")
+    duration = args.duration if args.duration is not None else plant_p["duration"]
+    run_dir = Path(args.log_dir or (Path(args.bag).parent / (Path(args.bag).name + ".logs")
+                                    if args.bag else tempfile.mkdtemp(prefix="uw-run-")))
+    bag = Path(args.bag) if args.bag else None
+    if bag is not None and bag.exists():
+        raise CliError(f"bag {bag} exists already; choose a new --bag directory")
+    prog = Progress(f"{args.controller} {args.mode or plant_p['mode']}", duration or None)
+    out = run_graph(args.controller, files, run_dir, mode=args.mode, duration=args.duration,
+                    bag=bag, domain_id=args.domain_id, progress=prog)
+    if out.code == 0:
+        prog.done(f"finished in {out.wall:.1f} s wall" + (f"; bag {bag}" if bag else "")
+                  + f"; logs in {run_dir}")
+    else:
+        prog.done("failed")
+        print(f"uw-manipulator run: error: {out.message}", file=sys.stderr)
+    return out.code
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uw-manipulator", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -68,6 +123,27 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--duration", type=float, help="simulated time, s (default: plant duration)")
     sp.add_argument("--out", metavar="FILE", help="write the run as .csv or .npz")
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("node", help="run one node exactly as `ros2 run uw_manipulator EXE`",
+                        description="Run one node; arguments after EXE (--ros-args ...) are "
+                                    "passed to it. Executables: " + ", ".join(EXECUTABLES))
+    sp.add_argument("exe", metavar="EXE")
+    sp.set_defaults(func=cmd_node)
+
+    sp = sub.add_parser("run", help="start plant, trajectory, controller (and recorder) as "
+                                    "processes and wait for the end")
+    sp.add_argument("--controller", required=True, choices=("smc", "fsmc", "bsmc", "ctpd"))
+    sp.add_argument("--params", action="append", metavar="FILE",
+                    help="ROS parameter YAML for every node, repeatable (default: paper.yaml)")
+    sp.add_argument("--bag", metavar="DIR", help="record every topic to this new bag directory")
+    sp.add_argument("--mode", choices=("lockstep", "realtime"), help="plant mode (default: "
+                                                                     "from the parameters)")
+    sp.add_argument("--duration", type=float, help="simulated time, s (default: parameters)")
+    sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph (default: "
+                                                  "inherited)")
+    sp.add_argument("--log-dir", metavar="DIR", help="where node logs go (default: beside the "
+                                                     "bag, or a temporary directory)")
+    sp.set_defaults(func=cmd_run)
     return ap
 
 

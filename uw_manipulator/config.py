@@ -178,6 +178,9 @@ PLANT = [
           "s", 0, 3600, True),
     Param("startup_subscribers", 1, "lockstep: number of /joint_states subscriptions to wait "
           "for before the first step (controller, plus recorder when recording)", "", 1, 100),
+    Param("wait_for", [""], "lockstep: latched std_msgs/Bool ready topics (published by the "
+          "trajectory, controller and recorder nodes as ~/ready) to wait for before the "
+          "first step; [''] waits only for the graph to look complete"),
     Param("initial_position", [0.0, 0.0], "initial joint angles", "rad", -100, 100, length=2),
     Param("initial_velocity", [0.0, 0.0], "initial joint rates", "rad/s", -1e4, 1e4, length=2),
     *_arm_params(""),
@@ -190,6 +193,10 @@ PLANT = [
           "or apply zero", choices=("hold", "zero"), runtime=True),
     Param("publish_breakdown", True, "publish drag, added-mass and net-weight torques on ~/"),
     Param("publish_markers", True, "publish a visualization_msgs/MarkerArray of the arm"),
+    Param("marker_period", 0.02, "sim time between two marker publications", "s", 0, 3600,
+          True),
+    Param("stats_period", 1.0, "wall time between two ~/stats publications", "s", 0, 3600,
+          True),
 ]
 
 TRAJECTORY = [
@@ -257,6 +264,35 @@ CTPD_CONTROLLER = [
     *_COMMON,
 ]
 
+RECORDER = [
+    Param("bag", "", "bag directory to create; empty: uw_bag_<date>_<time> in the working "
+          "directory"),
+    Param("topics", [""], "topics to record; [''] records every topic"),
+    Param("regex", "", "record topics whose name matches this regular expression"),
+    Param("exclude", "^/(rosout|parameter_events)$", "do not record topics matching this"),
+    Param("subscribe_at_start", [""], "topic=type pairs to subscribe to before they are "
+          "discovered, so that no early message is lost"),
+    Param("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none")),
+    Param("chunk_size", 262144, "bytes per MCAP chunk", "B", 1024, 2**30),
+    Param("flush_period", 1.0, "wall time between chunk flushes (data safe after kill -9)",
+          "s", 0, 3600, True),
+    Param("discovery_period", 0.2, "wall time between looks for new topics", "s", 0, 3600,
+          True),
+    Param("min_free_mb", 64, "refuse to start with less free disk space", "MiB", 0, 2**20),
+]
+
+PLAYER = [
+    Param("bag", "", "bag directory (or .mcap file) to replay"),
+    Param("rate", 1.0, "playback speed factor", "", 0, 1e6, True),
+    Param("loop", False, "start again at the end"),
+    Param("topics", [""], "topics to replay; [''] replays all"),
+    Param("start", 0.0, "skip this much of the bag", "s", 0, 1e9),
+    Param("publish_clock", True, "publish /clock from the bag's /clock messages (or log "
+          "times)"),
+    Param("startup_delay", 0.5, "wall time to let subscribers connect before playing", "s", 0,
+          3600),
+]
+
 SCHEMAS = {
     "plant": PLANT,
     "trajectory": TRAJECTORY,
@@ -264,6 +300,8 @@ SCHEMAS = {
     "fsmc_controller": FSMC_CONTROLLER,
     "bsmc_controller": BSMC_CONTROLLER,
     "ctpd_controller": CTPD_CONTROLLER,
+    "recorder": RECORDER,
+    "player": PLAYER,
 }
 CONTROLLER_NODES = {"smc": "smc_controller", "fsmc": "fsmc_controller",
                     "bsmc": "bsmc_controller", "ctpd": "ctpd_controller"}

@@ -1,0 +1,226 @@
+"""Start a graph of node processes, watch it, stop it (no rclpy here).
+
+All nodes of a graph share one new process group, so the whole graph can be signalled at once
+and nothing outside it is touched.  Each node's output goes to ``<run_dir>/<name>.log``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from uw_manipulator.config import CONTROLLER_NODES
+
+PROGRESS_RE = re.compile(r"progress t=([0-9.]+) s")
+
+
+def node_command(exe: str, ros_args=()) -> list[str]:
+    """The command line that runs node ``exe`` with this interpreter."""
+    cmd = [sys.executable, "-u", "-m", f"uw_manipulator.nodes.{exe}"]
+    if ros_args:
+        cmd += ["--ros-args", *ros_args]
+    return cmd
+
+
+def node_env(domain_id: int | None = None, base=None) -> dict:
+    env = dict(os.environ if base is None else base)
+    env.update(PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0",
+               RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return env
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            text = self.log.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        errs = [ln for ln in text if "error" in ln.lower() or "Traceback" in ln
+                or "Error" in ln]
+        return "\n".join((errs or text)[-lines:])
+
+
+@dataclass
+class Graph:
+    """Node processes in one process group."""
+
+    run_dir: Path
+    env: dict
+    procs: list[NodeProcess] = field(default_factory=list)
+    pgid: int | None = None
+
+    def start(self, name: str, exe: str, ros_args=()) -> NodeProcess:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        log = self.run_dir / f"{name}.log"
+        fh = open(log, "w")
+        kw = {"process_group": 0} if self.pgid is None else {"process_group": self.pgid}
+        p = subprocess.Popen(node_command(exe, ros_args), stdout=fh, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, env=self.env, **kw)
+        fh.close()
+        if self.pgid is None:
+            self.pgid = p.pid
+        proc = NodeProcess(name, p, log)
+        self.procs.append(proc)
+        return proc
+
+    def wait_for_log(self, proc: NodeProcess, pattern: str, timeout: float) -> bool:
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if rx.search(proc.log.read_text(errors="replace")):
+                return True
+            if proc.popen.poll() is not None:
+                return False
+            time.sleep(0.05)
+        return False
+
+    def failed(self) -> NodeProcess | None:
+        for p in self.procs:
+            rc = p.popen.poll()
+            if rc is not None and rc != 0:
+                return p
+        return None
+
+    def stop(self, timeout: float = 15.0) -> dict[str, int]:
+        """SIGINT to the group, then SIGKILL to what is left after ``timeout``; exit codes."""
+        if self.pgid is not None and any(p.popen.poll() is None for p in self.procs):
+            try:
+                os.killpg(self.pgid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + timeout
+        for p in self.procs:
+            try:
+                p.popen.wait(max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        if any(p.popen.poll() is None for p in self.procs):
+            try:
+                os.killpg(self.pgid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            for p in self.procs:
+                p.popen.wait()
+        return {p.name: p.popen.returncode for p in self.procs}
+
+
+@dataclass
+class RunOutcome:
+    code: int
+    codes: dict
+    message: str
+    run_dir: Path
+    bag: Path | None
+    wall: float
+
+
+def graph_topics(controller: str) -> list[str]:
+    """Every topic the graph publishes, as ``topic=type`` for the recorder."""
+    node = CONTROLLER_NODES[controller]
+    return ["/clock=rosgraph_msgs/msg/Clock",
+            "/joint_states=sensor_msgs/msg/JointState",
+            "/reference_trajectory=trajectory_msgs/msg/JointTrajectory",
+            "/effort_controller/commands=std_msgs/msg/Float64MultiArray",
+            f"/{node}/internals=std_msgs/msg/Float64MultiArray",
+            "/plant/torque_breakdown=std_msgs/msg/Float64MultiArray",
+            "/plant/markers=visualization_msgs/msg/MarkerArray",
+            "/plant/stats=diagnostic_msgs/msg/DiagnosticStatus"]
+
+
+def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | None = None,
+              duration: float | None = None, bag: Path | None = None,
+              domain_id: int | None = None, progress=None, startup_timeout: float = 60.0,
+              plant_overrides: dict | None = None, stop_timeout: float = 15.0) -> RunOutcome:
+    """Plant, trajectory, controller (and recorder when ``bag``) as processes; wait for the end.
+
+    ``progress(t_sim)`` is called as the plant reports its simulation time.  The outcome's code
+    is 0 when the plant finished and every node stopped cleanly.
+    """
+    if controller not in CONTROLLER_NODES:
+        raise ValueError(f"unknown controller {controller!r}; expected one of "
+                         f"{', '.join(CONTROLLER_NODES)}")
+    files = []
+    for f in params:
+        files += ["--params-file", str(f)]
+    graph = Graph(Path(run_dir), node_env(domain_id))
+    t0 = time.monotonic()
+    # Per-run plant settings go in a node-specific overlay file: `-p` values count as '/**'
+    # and would lose against the 'plant:' section of the parameter files.
+    overlay = dict(plant_overrides or {})
+    if mode:
+        overlay["mode"] = mode
+    if duration is not None:
+        overlay["duration"] = float(duration)
+    ready = ["/trajectory/ready", f"/{CONTROLLER_NODES[controller]}/ready"]
+    if bag is not None:
+        overlay["startup_subscribers"] = 2      # the controller and the recorder
+        ready.append("/recorder/ready")
+    overlay["wait_for"] = ready
+    graph.run_dir.mkdir(parents=True, exist_ok=True)
+    overlay_file = graph.run_dir / "plant_overrides.yaml"
+    overlay_file.write_text(yaml.safe_dump({"plant": {"ros__parameters": overlay}}))
+    plant_p = ["--params-file", str(overlay_file)]
+    message = ""
+    try:
+        if bag is not None:
+            rec_args = [*files, "-p", f"bag:={bag}", "-p",
+                        "subscribe_at_start:=[" + ",".join(
+                            f"'{t}'" for t in graph_topics(controller)) + "]"]
+            rec = graph.start("recorder", "recorder", rec_args)
+            if not graph.wait_for_log(rec, r"recording to", startup_timeout):
+                raise _GraphError(rec, "the recorder did not start")
+        graph.start("trajectory", "trajectory", files)
+        graph.start(CONTROLLER_NODES[controller], f"{controller}_controller", files)
+        plant = graph.start("plant", "plant", [*files, *plant_p])
+        pos = 0
+        while plant.popen.poll() is None:
+            bad = graph.failed()
+            if bad is not None:
+                raise _GraphError(bad, f"{bad.name} failed (exit {bad.popen.returncode})")
+            if progress is not None:
+                text = plant.log.read_text(errors="replace")
+                for m in PROGRESS_RE.finditer(text, pos):
+                    progress(float(m.group(1)))
+                    pos = m.end()
+            time.sleep(0.1)
+        if plant.popen.returncode != 0:
+            raise _GraphError(plant, f"plant failed (exit {plant.popen.returncode})")
+        if progress is not None:
+            for m in PROGRESS_RE.finditer(plant.log.read_text(errors="replace"), pos):
+                progress(float(m.group(1)))
+    except _GraphError as err:
+        message = f"{err}\n--- last lines of {err.proc.log} ---\n{err.proc.tail()}"
+    except KeyboardInterrupt:
+        message = "interrupted"
+    codes = graph.stop(stop_timeout)
+    if not message:
+        bad = {n: c for n, c in codes.items() if c != 0}
+        if bad:
+            name = next(iter(bad))
+            proc = next(p for p in graph.procs if p.name == name)
+            message = (f"{name} exited with {bad[name]} while stopping\n--- last lines of "
+                       f"{proc.log} ---\n{proc.tail()}")
+    code = 0 if not message else (130 if message == "interrupted" else 1)
+    return RunOutcome(code, codes, message, Path(run_dir), bag, time.monotonic() - t0)
+
+
+class _GraphError(Exception):
+    def __init__(self, proc: NodeProcess, message: str):
+        super().__init__(message)
+        self.proc = proc

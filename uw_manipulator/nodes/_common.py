@@ -1,0 +1,212 @@
+"""What every node shares: parameters declared from the schema, the run idiom, throttled logs."""
+
+from __future__ import annotations
+
+import array
+import sys
+import time
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool
+
+from uw_manipulator import config
+
+JOINT_NAMES = ("joint1", "joint2")
+CMD_TOPIC = "/effort_controller/commands"
+STATE_TOPIC = "/joint_states"
+REF_TOPIC = "/reference_trajectory"
+CLOCK_TOPIC = "/clock"
+
+#: Lockstep data topics: reliable and deep enough that no step is ever dropped.
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+STEADY = ClockType.STEADY_TIME
+#: Readiness flags: a late subscriber still gets the last value.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class StartupError(Exception):
+    """Raised while a node starts; reported as one line, exit code 1."""
+
+
+class NodeFinished(Exception):
+    """Raised inside a callback to end the node with an exit code."""
+
+    def __init__(self, code: int, message: str = ""):
+        super().__init__(message)
+        self.code = code
+
+
+def _descriptor(p: config.Param) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=f"{p.description}. Allowed: {p.allowed()}",
+                            read_only=False)
+    if p.kind == "double" and p.lo is not None and p.hi is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(p.lo),
+                                                     to_value=float(p.hi), step=0.0)]
+    elif p.kind == "int" and p.lo is not None and p.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=1)]
+    return d
+
+
+def _to_ros(p: config.Param, value):
+    if p.kind == "double_array":
+        return array.array("d", value)
+    return value
+
+
+def _from_ros(value):
+    if isinstance(value, array.array):
+        return list(value)
+    return list(value) if isinstance(value, tuple) else value
+
+
+class SchemaNode(Node):
+    """A node whose parameters come from :data:`uw_manipulator.config.SCHEMAS`.
+
+    Overrides (``-p``, ``--params-file``) are validated with the schema's own messages before
+    declaration, so a bad value stops the node with a line naming parameter, value and range.
+    Runtime changes are accepted only for parameters marked safe, and validated the same way.
+    """
+
+    def __init__(self, node_name: str, schema_name: str | None = None, **kw):
+        super().__init__(node_name, **kw)
+        self._schema = config.schema(schema_name or node_name)
+        overrides = {name: _from_ros(p.value) for name, p in self._parameter_overrides.items()}
+        values = {}
+        for name, p in self._schema.items():
+            raw = overrides.get(name, p.default)
+            try:
+                values[name] = p.check(raw)
+            except config.ParameterError as exc:
+                raise StartupError(str(exc)) from None
+            if p.kind == "double_array" and not values[name]:
+                # An empty list has no inferable type: declare the type, then set the value.
+                self.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, _descriptor(p),
+                                       ignore_override=True)
+                self.set_parameters([Parameter(name, Parameter.Type.DOUBLE_ARRAY, [])])
+            else:
+                self.declare_parameter(name, _to_ros(p, values[name]), _descriptor(p),
+                                       ignore_override=True)
+        unknown = sorted(set(overrides) - set(self._schema) - {"use_sim_time"})
+        if unknown:
+            self.get_logger().warning(f"ignoring parameters this node does not have: "
+                                      f"{', '.join(unknown)}")
+        self.values = values
+        self._steady = Clock(clock_type=STEADY)
+        self._throttle: dict[str, float] = {}
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {}
+        for prm in params:
+            if prm.name == "use_sim_time":
+                continue
+            spec = self._schema.get(prm.name)
+            if spec is None:
+                return SetParametersResult(successful=False,
+                                           reason=f"'{prm.name}' is not a parameter of "
+                                                  f"{self.get_name()}")
+            if not spec.runtime:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"'{prm.name}' cannot change while {self.get_name()} runs "
+                           "(it fixes the model or the sampled-data structure); restart the "
+                           "node with the new value")
+            try:
+                changes[prm.name] = spec.check(_from_ros(prm.value))
+            except config.ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if changes:
+            new = dict(self.values, **changes)
+            try:
+                self.apply_runtime(new, changes)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            self.values = new
+            self.get_logger().info("parameters changed: " + ", ".join(
+                f"{k}={v}" for k, v in changes.items()))
+        return SetParametersResult(successful=True)
+
+    def apply_runtime(self, values: dict, changes: dict) -> None:
+        """Apply runtime-safe changes; subclasses override.  Raise ValueError to refuse."""
+
+    def on_shutdown(self) -> None:
+        """Last words before the node is destroyed (flush files, log a summary)."""
+
+    def warn_throttled(self, key: str, message: str, period: float = 1.0) -> None:
+        """Log ``message`` at most once per ``period`` wall seconds for ``key``."""
+        now = time.monotonic()
+        if now - self._throttle.get(key, -1e9) >= period:
+            self._throttle[key] = now
+            self.get_logger().warning(message)
+
+    def signal_ready_when_connected(self, subscriptions, what: str) -> None:
+        """Publish ``True`` once on the latched ``~/ready`` when every subscription has a
+        matched publisher, so a lockstep plant can wait for this node (``wait_for``)."""
+        self._ready_pub = self.create_publisher(Bool, "~/ready", LATCHED_QOS)
+        subs = list(subscriptions)
+
+        def check():
+            if all(s.get_publisher_count() >= 1 for s in subs):
+                self._ready_pub.publish(Bool(data=True))
+                self.get_logger().info(f"connected: {what}")
+                self.destroy_timer(timer)
+        timer = self.wall_timer(0.02, check)
+
+    def wall_timer(self, period: float, callback):
+        """A timer on the steady clock (sim time may not advance while we wait)."""
+        return self.create_timer(period, callback, clock=self._steady)
+
+
+def stamp_ns(stamp) -> int:
+    """builtin_interfaces/Time → integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp, t_ns: int) -> None:
+    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+
+
+def run_node(factory, args=None, name: str | None = None) -> int:
+    """The Jazzy init / spin / shutdown idiom, with exit codes.
+
+    0 after SIGINT/SIGTERM or a normal finish, 1 for a start-up error or a :class:`NodeFinished`
+    with code 1.  Errors print one line on stderr.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except StartupError as exc:
+        name = name or getattr(factory, "NODE_NAME", "node")
+        print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    except NodeFinished as fin:
+        code = fin.code
+        if str(fin):
+            stream = sys.stderr if code else sys.stdout
+            print(f"[{node.get_name() if node else 'node'}] {fin}", file=stream, flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    finally:
+        if node is not None:
+            try:
+                node.on_shutdown()
+            except Exception as exc:  # a failing clean-up must not hide the exit status
+                print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
+                code = code or 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

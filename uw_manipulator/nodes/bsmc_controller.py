@@ -1,0 +1,9 @@
+"""``bsmc_controller``: the BSMC controller node (see :mod:`uw_manipulator.nodes.controller`)."""
+
+from uw_manipulator.nodes.controller import make_main
+
+main = make_main("bsmc")
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -1,0 +1,303 @@
+"""``plant``: integrates the arm (MODEL.md) and publishes ``/clock`` and ``/joint_states``.
+
+Lockstep (default): publish the state for t_k, wait for exactly one command, hold it over one
+period (ZOH), integrate to t_{k+1}; deterministic and equal to ``uw-manipulator simulate``.
+Realtime: step on a wall timer at 1/dt with the latest valid command held.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+
+from uw_manipulator import config
+from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
+                                          LATCHED_QOS, REF_TOPIC, STATE_TOPIC, NodeFinished,
+                                          SchemaNode, StartupError, run_node, set_stamp)
+from uw_manipulator.simulator import PlantStepper, steps_for
+
+BREAKDOWN_ROWS = ("drag", "added_mass", "net_weight")
+#: Grace period after the graph looks complete (the ready flags make it safe; this only covers
+#: nodes that publish none, as in a hand-made graph).
+SETTLE_S = 0.2
+
+
+def breakdown_msg(rows) -> Float64MultiArray:
+    """Rows × joints matrix as a labelled Float64MultiArray."""
+    m = Float64MultiArray()
+    m.layout.dim = [MultiArrayDimension(label="component", size=len(rows), stride=2 * len(rows)),
+                    MultiArrayDimension(label="joint", size=2, stride=2)]
+    return m
+
+
+class PlantNode(SchemaNode):
+    NODE_NAME = "plant"
+
+    def __init__(self):
+        super().__init__("plant")
+        v = self.values
+        try:
+            self.model = config.build_plant(v)
+            self.stepper = PlantStepper(self.model, v["dt"], v["substeps"] or None,
+                                        config.initial_state(v))
+        except ValueError as exc:
+            raise StartupError(str(exc)) from None
+        self.n_steps = steps_for(v["duration"], self.stepper.dt) if v["duration"] > 0 else None
+        self.lockstep = v["mode"] == "lockstep"
+        self.tau = np.zeros(2)          # torque held over the current step
+        self.last_valid = np.zeros(2)
+        self.rejected = 0
+        self.fresh = False              # a valid command arrived since the last state
+        self.stale_steps = 0
+        self.latencies: list[float] = []
+        self.t_sent = 0.0
+        self.waiting = False
+        self.started = False
+        self.ready_since = None
+        self.t_start_wall = time.monotonic()
+        self.next_marker_ns = 0
+
+        self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, DATA_QOS)
+        self.state_pub = self.create_publisher(JointState, STATE_TOPIC, DATA_QOS)
+        self.breakdown_pub = self.create_publisher(Float64MultiArray, "~/torque_breakdown",
+                                                   DATA_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", 10)
+        self.stats_pub = self.create_publisher(DiagnosticStatus, "~/stats", 10)
+        self.cmd_sub = self.create_subscription(Float64MultiArray, CMD_TOPIC, self.on_command,
+                                                DATA_QOS)
+        self.pending_ready = {t for t in v["wait_for"] if t}
+        for topic in self.pending_ready:
+            self.create_subscription(Bool, topic, lambda m, t=topic: self.on_ready(t, m),
+                                     LATCHED_QOS)
+        self._clock_msg = Clock()
+        self._state_msg = JointState()
+        self._state_msg.name = list(JOINT_NAMES)
+        self._breakdown = breakdown_msg(BREAKDOWN_ROWS)
+        self.watchdog = self.wall_timer(0.05, self.on_watchdog)
+        self.stats_timer = self.wall_timer(v["stats_period"], self.publish_stats) \
+            if v["stats_period"] > 0 else None
+        self.rt_timer = None
+        self.get_logger().info(
+            f"{v['mode']} plant, dt={self.stepper.dt:g} s, {self.stepper.substeps} RK4 "
+            f"substeps, duration={v['duration']:g} s; waiting for a controller on {CMD_TOPIC}")
+
+    # -- start-up -------------------------------------------------------------------------
+    def on_ready(self, topic: str, msg: Bool):
+        if msg.data:
+            self.pending_ready.discard(topic)
+
+    def graph_ready(self) -> bool:
+        return (not self.pending_ready
+                and self.cmd_sub.get_publisher_count() >= 1
+                and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
+                and self.count_publishers(REF_TOPIC) >= 1)
+
+    def on_watchdog(self):
+        now = time.monotonic()
+        if not self.started:
+            if self.graph_ready():
+                self.ready_since = self.ready_since or now
+                if now - self.ready_since >= SETTLE_S:
+                    self.start()
+            else:
+                self.ready_since = None
+                if now - self.t_start_wall > self.values["startup_timeout"]:
+                    raise NodeFinished(1, "error: " + self.missing_description())
+            return
+        if self.lockstep:
+            n_pub = self.cmd_sub.get_publisher_count()
+            if n_pub > 1:
+                raise NodeFinished(1, f"error: {n_pub} publishers on {CMD_TOPIC}; lockstep needs "
+                                      "exactly one controller")
+            if self.waiting and now - self.t_sent > self.values["command_timeout"]:
+                raise NodeFinished(
+                    1, f"error: no command for the state at t={self.stepper.t:.6f} s (step "
+                       f"{self.stepper.k}) within command_timeout={self.values['command_timeout']}"
+                       f" s; {self.missing_description()}")
+
+    def missing_description(self) -> str:
+        parts = []
+        n_cmd = self.cmd_sub.get_publisher_count()
+        if n_cmd == 0:
+            parts.append(f"no controller publishes on {CMD_TOPIC}")
+        if self.count_publishers(REF_TOPIC) == 0:
+            parts.append(f"no trajectory publishes on {REF_TOPIC}")
+        if self.pending_ready:
+            parts.append(f"not ready: {', '.join(sorted(self.pending_ready))}")
+        n_sub = self.state_pub.get_subscription_count()
+        if n_sub < self.values["startup_subscribers"]:
+            parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
+                         f"on {STATE_TOPIC}")
+        return "; ".join(parts) or "the controller stopped replying"
+
+    def start(self):
+        self.started = True
+        self.t_start_wall = time.monotonic()
+        self.get_logger().info("graph complete, stepping")
+        if self.lockstep:
+            self.publish_state()
+        else:
+            self.publish_state()
+            self.rt_timer = self.wall_timer(self.stepper.dt, self.on_realtime_tick)
+
+    # -- stepping ---------------------------------------------------------------------------
+    def publish_state(self):
+        t_ns = self.stepper.t_ns
+        x = self.stepper.x
+        set_stamp(self._clock_msg.clock, t_ns)
+        self.clock_pub.publish(self._clock_msg)
+        msg = self._state_msg
+        set_stamp(msg.header.stamp, t_ns)
+        msg.position = [float(x[0]), float(x[1])]
+        msg.velocity = [float(x[2]), float(x[3])]
+        msg.effort = [float(self.tau[0]), float(self.tau[1])]
+        self.fresh = False
+        self.t_sent = time.monotonic()
+        self.waiting = True
+        self.state_pub.publish(msg)
+        if self.values["publish_breakdown"]:
+            self.publish_breakdown(x)
+        if self.values["publish_markers"] and t_ns >= self.next_marker_ns:
+            self.marker_pub.publish(self.markers(x, msg.header.stamp))
+            self.next_marker_ns = t_ns + max(1, round(self.values["marker_period"] * 1e9))
+
+    def publish_breakdown(self, x):
+        q, dq = x[:2], x[2:]
+        ddq = self.model.forward_dynamics(q, dq, self.tau, self.stepper.t)
+        rows = (self.model.drag(q, dq), self.model.added_mass_torque(q, dq, ddq),
+                self.model.gravity(q))
+        self._breakdown.data = [float(v) for r in rows for v in r]
+        self.breakdown_pub.publish(self._breakdown)
+
+    def advance(self):
+        """Integrate one period under ``self.tau``; finish at the end of the run."""
+        self.stepper.step(self.tau)
+        if not np.all(np.isfinite(self.stepper.x)):
+            raise NodeFinished(1, f"error: the state diverged at t={self.stepper.t:.6f} s "
+                                  f"({self.stepper.x.tolist()})")
+        if self.n_steps is not None and self.stepper.k >= self.n_steps:
+            self.publish_stats()
+            raise NodeFinished(0, self.summary())
+        self.publish_state()
+
+    def check_command(self, msg) -> np.ndarray | None:
+        data = msg.data
+        limit = self.values["max_command"]
+        reason = None
+        if len(data) != 2:
+            reason = f"{len(data)} values (need 2)"
+        elif not all(math.isfinite(v) for v in data):
+            reason = f"non-finite values {list(data)}"
+        elif max(abs(data[0]), abs(data[1])) > limit:
+            reason = f"|tau| above max_command={limit:g} N·m: {list(data)}"
+        if reason is None:
+            return np.array(data, dtype=float)
+        self.rejected += 1
+        self.warn_throttled("bad_cmd", f"rejected command on {CMD_TOPIC}: {reason} "
+                                       f"({self.rejected} rejected so far)")
+        return None
+
+    def on_command(self, msg):
+        tau = self.check_command(msg)
+        if tau is not None:
+            self.last_valid = tau
+        elif self.values["on_bad_command"] == "zero":
+            self.last_valid = np.zeros(2)
+        now = time.monotonic()
+        if self.waiting:
+            self.latencies.append(now - self.t_sent)
+            self.waiting = False
+        if not self.lockstep:
+            self.fresh = self.fresh or tau is not None
+            return
+        if not self.started:
+            return
+        # Commands carry no stamp, so a second controller shows only as a second publisher:
+        # the watchdog checks the publisher count.
+        self.tau = self.last_valid.copy()
+        self.advance()
+
+    def on_realtime_tick(self):
+        if not self.fresh:
+            self.stale_steps += 1
+        self.tau = self.last_valid.copy()
+        self.advance()
+
+    # -- reporting --------------------------------------------------------------------------
+    def stats(self) -> dict:
+        lat = np.array(self.latencies[-100000:]) * 1e3
+        wall = time.monotonic() - self.t_start_wall
+        return {"mode": self.values["mode"], "steps": self.stepper.k,
+                "sim_time_s": round(self.stepper.t, 9), "wall_time_s": round(wall, 3),
+                "real_time_factor": round(self.stepper.t / wall, 3) if wall > 0 else 0.0,
+                "steps_without_fresh_command": self.stale_steps,
+                "rejected_commands": self.rejected,
+                "latency_mean_ms": round(float(lat.mean()), 4) if lat.size else float("nan"),
+                "latency_max_ms": round(float(lat.max()), 4) if lat.size else float("nan")}
+
+    def summary(self) -> str:
+        return "finished: " + ", ".join(f"{k}={v}" for k, v in self.stats().items())
+
+    def publish_stats(self):
+        if not self.started:
+            return
+        st = DiagnosticStatus(name="plant", hardware_id="uw_manipulator")
+        st.level = DiagnosticStatus.OK if not (self.rejected or self.stale_steps) \
+            else DiagnosticStatus.WARN
+        st.message = f"{self.values['mode']} t={self.stepper.t:.3f} s"
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in self.stats().items()]
+        self.stats_pub.publish(st)
+        s = self.stats()
+        line = f"progress t={self.stepper.t:.3f} s, real-time factor {s['real_time_factor']}"
+        if not self.lockstep:
+            line += (f", {s['steps_without_fresh_command']} of {s['steps']} steps without a "
+                     f"fresh command, latency mean {s['latency_mean_ms']} ms max "
+                     f"{s['latency_max_ms']} ms")
+        if self.rejected:
+            line += f", {self.rejected} commands rejected"
+        self.get_logger().info(line)
+
+    def markers(self, x, stamp) -> MarkerArray:
+        """Links as line strips as wide as the links, end masses as spheres (frame 'world')."""
+        p = self.model.params
+        q1, q12 = x[0], x[0] + x[1]
+        p1 = (p.l1 * math.cos(q1), p.l1 * math.sin(q1))
+        p2 = (p1[0] + p.l2 * math.cos(q12), p1[1] + p.l2 * math.sin(q12))
+        out = MarkerArray()
+        for i, (a, b, d) in enumerate((((0.0, 0.0), p1, p.diameter1), (p1, p2, p.diameter2))):
+            m = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, id=i, ns="links")
+            m.header.frame_id = "world"
+            m.header.stamp = stamp
+            m.scale.x = d
+            m.color.r, m.color.g, m.color.b, m.color.a = 0.9, 0.6, 0.1, 1.0
+            m.points = [Point(x=a[0], y=a[1]), Point(x=b[0], y=b[1])]
+            m.pose.orientation.w = 1.0
+            out.markers.append(m)
+        for i, (c, mass) in enumerate(((p1, p.m1), (p2, p.m2))):
+            m = Marker(type=Marker.SPHERE, action=Marker.ADD, id=10 + i, ns="masses")
+            m.header.frame_id = "world"
+            m.header.stamp = stamp
+            m.pose.position.x, m.pose.position.y = c
+            m.pose.orientation.w = 1.0
+            r = 0.06 * (mass / 1.5) ** (1 / 3)
+            m.scale.x = m.scale.y = m.scale.z = r
+            m.color.r, m.color.g, m.color.b, m.color.a = 0.2, 0.4, 0.9, 1.0
+            out.markers.append(m)
+        return out
+
+
+def main(args=None):
+    return run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""``recorder``: records topics, as serialized messages, to a rosbag2-layout MCAP bag.
+
+Topics given in ``subscribe_at_start`` are subscribed to at once; others are found by looking at
+the graph every ``discovery_period`` and subscribed to with a QoS compatible with their
+publishers.  The log time of a message is the simulation time (the latest ``/clock``) at
+reception.  SIGINT/SIGTERM finalise the bag; after ``kill -9`` the flushed chunks stay readable
+and ``uw-manipulator bag-repair`` restores summary and metadata.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+
+from uw_manipulator.bag import BagError, BagWriter, qos_yaml
+from uw_manipulator.nodes._common import (CLOCK_TOPIC, SchemaNode, StartupError, run_node,
+                                          stamp_ns)
+
+
+class RecorderNode(SchemaNode):
+    NODE_NAME = "recorder"
+
+    def __init__(self):
+        super().__init__("recorder")
+        v = self.values
+        path = v["bag"] or time.strftime("uw_bag_%Y%m%d_%H%M%S")
+        try:
+            self.writer = BagWriter(path, compression=v["compression"],
+                                    chunk_size=v["chunk_size"],
+                                    min_free_bytes=v["min_free_mb"] * 2**20)
+        except (BagError, OSError) as exc:
+            raise StartupError(str(exc)) from None
+        try:
+            self.include = re.compile(v["regex"]) if v["regex"] else None
+            self.exclude = re.compile(v["exclude"]) if v["exclude"] else None
+        except re.error as exc:
+            raise StartupError(f"bad regular expression: {exc}") from None
+        self.explicit = {t for t in v["topics"] if t}
+        self.subs = {}
+        self.sim_ns = None
+        for entry in (e for e in v["subscribe_at_start"] if e):
+            topic, sep, msgtype = entry.partition("=")
+            if not sep:
+                raise StartupError(f"subscribe_at_start entry {entry!r} is not topic=type")
+            self.subscribe(topic, msgtype, qos_yaml(), QoSProfile(depth=1000))
+        if self.subs:
+            self.signal_ready_when_connected(self.subs.values(),
+                                             f"{len(self.subs)} topics have publishers")
+        self.discover()
+        if v["discovery_period"] > 0:
+            self.wall_timer(v["discovery_period"], self.discover)
+        if v["flush_period"] > 0:
+            self.wall_timer(v["flush_period"], self.writer.flush)
+        self.get_logger().info(f"recording to {self.writer.path} ({v['compression']})")
+
+    def wanted(self, topic: str) -> bool:
+        if self.exclude and self.exclude.search(topic):
+            return False
+        if self.explicit or self.include:
+            return topic in self.explicit or bool(self.include and self.include.search(topic))
+        return True
+
+    def discover(self):
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subs or not self.wanted(topic) or len(types) != 1:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                           for i in infos)
+            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                          for i in infos)
+            qos = QoSProfile(depth=1000,
+                             reliability=ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                             else DurabilityPolicy.VOLATILE)
+            self.subscribe(topic, types[0], qos_yaml(reliable, latched), qos)
+
+    def subscribe(self, topic: str, msgtype: str, offered: str, qos: QoSProfile):
+        import importlib
+
+        pkg, _, name = msgtype.partition("/msg/")
+        try:
+            cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+            self.writer.add_topic(topic, msgtype, offered)
+        except (ImportError, AttributeError, BagError) as exc:
+            self.warn_throttled(f"type:{topic}", f"cannot record {topic} ({msgtype}): {exc}", 60)
+            return
+        is_clock = topic == CLOCK_TOPIC
+
+        def callback(data: bytes, topic=topic):
+            if is_clock:
+                self.sim_ns = stamp_ns(deserialize_message(data, Clock).clock)
+            now = self.sim_ns if self.sim_ns is not None else self.get_clock().now().nanoseconds
+            self.writer.write(topic, data, now)
+        self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
+
+    def on_shutdown(self):
+        self.writer.close()
+        counts = ", ".join(f"{t.name}: {t.count}" for t in self.writer.topics.values())
+        print(f"[recorder] bag {self.writer.path} closed; {counts}", flush=True)
+
+
+def main(args=None):
+    return run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())
