@@ -20,3 +20,15 @@ def paper_model():
 def random_states(rng, n, qmax=np.pi, vmax=6.0):
     """n random (θ, θ̇) pairs."""
     return rng.uniform(-qmax, qmax, (n, 2)), rng.uniform(-vmax, vmax, (n, 2))
+
+
+@pytest.fixture
+def graph(tmp_path):
+    """A :class:`graphutil.GraphHarness` whose processes are killed after the test."""
+    from graphutil import GraphHarness
+
+    h = GraphHarness(tmp_path)
+    try:
+        yield h
+    finally:
+        h.cleanup()

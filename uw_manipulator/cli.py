@@ -111,6 +111,90 @@ def cmd_run(args) -> int:
     return out.code
 
 
+def cmd_replay(args) -> int:
+    from uw_manipulator.nodes import player
+
+    ros = ["player", "--ros-args", "-p", f"bag:={args.bag}", "-p", f"rate:={args.rate}",
+           "-p", f"loop:={'true' if args.loop else 'false'}", "-p", f"start:={args.start}",
+           "-p", f"wait_for_subscribers:={args.wait_for_subscribers}"]
+    if args.topics:
+        ros += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
+    return player.main(args=ros)
+
+
+def cmd_bag_repair(args) -> int:
+    from uw_manipulator.bag import has_summary, repair
+
+    for bag in args.bags:
+        complete = has_summary(bag)
+        counts = repair(bag)
+        total = sum(counts.values())
+        print(f"{bag}: {'rewrote' if complete else 'repaired'} — {total} messages on "
+              f"{len(counts)} topics ({', '.join(f'{t}: {c}' for t, c in counts.items())})")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from pathlib import Path
+
+    from uw_manipulator.report import load_bags, make_report
+
+    runs = load_bags(args.bags)
+    out = Path(args.out)
+    make_report(runs, out, animate=not args.no_animation)
+    print(f"report: {out / 'index.html'}, {out / 'metrics.md'}, {out / 'metrics.json'}")
+    return 0
+
+
+#: The paper's studies: (bag name, controller, parameter files after paper.yaml).
+PAPER_RUNS = [
+    ("s41_no_water", "ctpd", ["section41.yaml", "plant_no_water.yaml"]),
+    ("s41_drag_added_mass", "ctpd", ["section41.yaml", "plant_drag_added_mass.yaml"]),
+    ("s41_buoyancy", "ctpd", ["section41.yaml", "plant_buoyancy.yaml"]),
+    ("s41_all_water", "ctpd", ["section41.yaml", "plant_all_water.yaml"]),
+    ("s42_smc_1ms", "smc", []),
+    ("s42_fsmc_1ms", "fsmc", []),
+    ("s42_smc_0.1ms", "smc", ["fast.yaml"]),
+    ("s42_fsmc_0.1ms", "fsmc", ["fast.yaml"]),
+]
+
+
+def cmd_paper(args) -> int:
+    from pathlib import Path
+
+    from uw_manipulator.launcher import run_graph
+    from uw_manipulator.report import load_bags, make_report
+
+    out = Path(args.out)
+    bags_dir, logs_dir = out / "bags", out / "logs"
+    runs = [r for r in PAPER_RUNS if not args.only or any(o in r[0] for o in args.only)]
+    existing = [n for n, _, _ in runs if (bags_dir / n).exists()]
+    if existing and not args.force:
+        raise CliError(f"{bags_dir} already holds {', '.join(existing)}; use a new --out or "
+                       "--force to replace them")
+    t0 = time.monotonic()
+    for i, (name, kind, extra) in enumerate(runs, 1):
+        import shutil
+
+        for d in (bags_dir / name, logs_dir / name):
+            if d.exists():
+                shutil.rmtree(d)
+        bags_dir.mkdir(parents=True, exist_ok=True)
+        files = _params_files(["paper.yaml", *extra])
+        prog = Progress(f"[{i}/{len(runs)}] {name}", args.duration or 10.0)
+        res = run_graph(kind, files, logs_dir / name, duration=args.duration,
+                        bag=bags_dir / name, domain_id=args.domain_id, progress=prog)
+        if res.code != 0:
+            prog.done("failed")
+            raise CliError(f"run {name} failed: {res.message}")
+        prog.done(f"done in {res.wall:.1f} s wall (total {time.monotonic() - t0:.0f} s)")
+    make_report(load_bags([bags_dir / n for n, _, _ in runs]), out / "report",
+                animate=not args.no_animation)
+    print(f"paper: {len(runs)} runs in {time.monotonic() - t0:.0f} s; bags in {bags_dir}; "
+          f"report {out / 'report' / 'index.html'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uw-manipulator", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -144,10 +228,43 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--log-dir", metavar="DIR", help="where node logs go (default: beside the "
                                                      "bag, or a temporary directory)")
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("replay", help="republish a bag with its /clock")
+    sp.add_argument("bag", metavar="BAG")
+    sp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    sp.add_argument("--loop", action="store_true", help="start again at the end")
+    sp.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    sp.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
+    sp.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                    help="wait until every topic has N subscribers before playing")
+    sp.set_defaults(func=cmd_replay)
+
+    sp = sub.add_parser("bag-repair", help="rewrite summary and metadata.yaml of a bag whose "
+                                           "recorder was killed")
+    sp.add_argument("bags", nargs="+", metavar="BAG")
+    sp.set_defaults(func=cmd_bag_repair)
+
+    sp = sub.add_parser("report", help="figures and metrics (Markdown, JSON, HTML) from bags")
+    sp.add_argument("bags", nargs="+", metavar="BAG")
+    sp.add_argument("--out", default="report", metavar="DIR", help="output directory")
+    sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
+    sp.set_defaults(func=cmd_report)
+
+    sp = sub.add_parser("paper", help="the main job: every simulation study of the paper "
+                                      "through the ROS graph, recorded, then the report")
+    sp.add_argument("--out", default="paper", metavar="DIR",
+                    help="output directory: bags/, logs/, report/ (default: ./paper)")
+    sp.add_argument("--duration", type=float, help="shorten every run to S seconds (checks)")
+    sp.add_argument("--only", nargs="+", metavar="NAME", help="only runs whose name contains")
+    sp.add_argument("--force", action="store_true", help="replace bags already in --out")
+    sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
+    sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
+    sp.set_defaults(func=cmd_paper)
     return ap
 
 
 def main(argv=None) -> int:
+    from uw_manipulator.bag import BagError
     from uw_manipulator.config import ParameterError
 
     ap = build_parser()
@@ -157,7 +274,7 @@ def main(argv=None) -> int:
     args.rest = rest
     try:
         return args.func(args)
-    except (CliError, ParameterError, ValueError, FileNotFoundError) as exc:
+    except (CliError, ParameterError, ValueError, FileNotFoundError, BagError) as exc:
         print(f"uw-manipulator {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -193,10 +193,10 @@ PLANT = [
           "or apply zero", choices=("hold", "zero"), runtime=True),
     Param("publish_breakdown", True, "publish drag, added-mass and net-weight torques on ~/"),
     Param("publish_markers", True, "publish a visualization_msgs/MarkerArray of the arm"),
-    Param("marker_period", 0.02, "sim time between two marker publications", "s", 0, 3600,
-          True),
-    Param("stats_period", 1.0, "wall time between two ~/stats publications", "s", 0, 3600,
-          True),
+    Param("marker_period", 0.02, "sim time between two marker publications; 0: every step",
+          "s", 0, 3600),
+    Param("stats_period", 1.0, "wall time between two ~/stats publications and progress "
+          "lines; 0: only at the end", "s", 0, 3600),
 ]
 
 TRAJECTORY = [
@@ -291,6 +291,9 @@ PLAYER = [
           "times)"),
     Param("startup_delay", 0.5, "wall time to let subscribers connect before playing", "s", 0,
           3600),
+    Param("wait_for_subscribers", 0, "before playing, wait until every topic has this many "
+          "subscribers (at most startup_timeout)", "", 0, 1000),
+    Param("startup_timeout", 30.0, "longest wait for subscribers", "s", 0, 3600),
 ]
 
 SCHEMAS = {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import array
 import sys
 import time
+import traceback
 
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -200,6 +201,12 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             print(f"[{node.get_name() if node else 'node'}] {fin}", file=stream, flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
+    except Exception:
+        # A callback that was running when SIGINT/SIGTERM shut the context down fails on its
+        # next publish: that is part of a clean stop.  Anything else is a crash.
+        if rclpy.ok():
+            traceback.print_exc()
+            code = 1
     finally:
         if node is not None:
             try:

@@ -1,0 +1,97 @@
+"""launch_testing-style helpers: real node processes, own ROS domain, always cleaned up."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from uw_manipulator.launcher import node_command
+
+# A domain per test, offset by the pid so parallel test runs do not meet.
+_DOMAINS = itertools.count(1 + (os.getpid() * 7) % 50)
+
+
+def next_domain() -> int:
+    return next(_DOMAINS) % 101 + 1
+
+
+def graph_env(domain: int) -> dict:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0",
+               RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    return env
+
+
+class Proc:
+    def __init__(self, popen: subprocess.Popen, log: Path):
+        self.popen, self.log = popen, log
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def wait_for(self, pattern: str, timeout: float = 30.0) -> bool:
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if rx.search(self.text()):
+                return True
+            if self.popen.poll() is not None:
+                return bool(rx.search(self.text()))
+            time.sleep(0.05)
+        return False
+
+    def wait(self, timeout: float = 60.0) -> int:
+        return self.popen.wait(timeout)
+
+    def signal(self, sig=signal.SIGINT) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+
+
+class GraphHarness:
+    """Starts node processes, each in its own process group; :meth:`cleanup` kills them all."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = Path(tmp)
+        self.domain = next_domain()
+        self.env = graph_env(self.domain)
+        self.procs: list[Proc] = []
+
+    def node(self, exe: str, *ros_args: str, name: str | None = None, cmd=None) -> Proc:
+        log = self.tmp / f"{name or exe}-{len(self.procs)}.log"
+        fh = open(log, "w")
+        p = subprocess.Popen(cmd or node_command(exe, ros_args), stdout=fh,
+                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env,
+                             start_new_session=True)
+        fh.close()
+        proc = Proc(p, log)
+        self.procs.append(proc)
+        return proc
+
+    def cli(self, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+        """``uw-manipulator ARGS`` in its own session, killed with its group on timeout."""
+        p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", *args],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=self.env, start_new_session=True)
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            out, err = p.communicate()
+        return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+    def cleanup(self) -> None:
+        for proc in self.procs:
+            if proc.popen.poll() is None:
+                try:
+                    os.killpg(proc.popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            proc.popen.wait()

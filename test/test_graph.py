@@ -1,0 +1,140 @@
+"""The ROS 2 graph with real node processes (launch_testing style, pytest)."""
+
+import signal
+
+import numpy as np
+import pytest
+
+from uw_manipulator import config
+from uw_manipulator.bag import read_run
+from uw_manipulator.paths import SOURCE_ROOT
+from uw_manipulator.simulator import simulate
+
+PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
+FAST = str(SOURCE_ROOT / "config" / "fast.yaml")
+
+
+def offline(kind, files, duration):
+    f = config.load_yaml(files)
+    pp = config.node_params(f, "plant")
+    return simulate(config.build_plant(pp), config.build_controller(
+        kind, config.node_params(f, config.CONTROLLER_NODES[kind])),
+        config.build_trajectory(config.node_params(f, "trajectory")), dt=pp["dt"],
+        duration=duration, substeps=pp["substeps"] or None, x0=config.initial_state(pp))
+
+
+@pytest.mark.parametrize("kind,files,duration", [("fsmc", [PAPER], 2.0),
+                                                 ("smc", [PAPER, FAST], 0.2)])
+def test_lockstep_equals_offline_bit_for_bit(graph, tmp_path, kind, files, duration):
+    bag = tmp_path / "bag"
+    args = ["run", "--controller", kind, "--bag", str(bag), "--duration", str(duration)]
+    for f in files:
+        args += ["--params", f]
+    r = graph.cli(*args)
+    assert r.returncode == 0, r.stdout + r.stderr
+    got, want = read_run(bag), offline(kind, files, duration)
+    assert len(got.t) == len(want.t) == round(duration / want.meta["dt"])
+    for name in ("t", "q", "dq", "qd", "dqd", "ddqd", "tau"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    for name in ("s", "sdot", "tau_eq", "tau_sw"):
+        np.testing.assert_array_equal(got.internals[name], want.internals[name], err_msg=name)
+
+
+@pytest.mark.parametrize("kind", ["smc", "fsmc", "bsmc", "ctpd"])
+def test_each_controller_swaps_in(graph, kind):
+    r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.3")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "finished" in r.stdout
+
+
+@pytest.mark.parametrize("exe,arg,words", [
+    ("plant", "dt:=-1.0", "'dt' = -1.0"),
+    ("plant", "mode:=fast", "'mode' = 'fast'"),
+    ("fsmc_controller", "kp:=[1.0]", "'kp' = [1.0]"),
+    ("smc_controller", "epsilon:=[1.0,nan]", "'epsilon'"),
+    ("trajectory", "preset:=circle", "'preset' = 'circle'"),
+    ("recorder", "compression:=rar", "'compression' = 'rar'"),
+])
+def test_bad_parameter_exits_1_with_message(graph, exe, arg, words):
+    p = graph.node(exe, "-p", arg)
+    assert p.wait(60) == 1
+    text = p.text()
+    assert words in text and "expected" in text, text
+
+
+@pytest.mark.parametrize("args,words", [
+    (["-p", f"bag:={PAPER}/bag"], "is not a directory"),          # parent is a file
+    (["-p", "min_free_mb:=1048576"], "MiB free"),                   # disk "full"
+])
+def test_unusable_bag_location_is_a_startup_error(graph, tmp_path, args, words):
+    if "min_free_mb" in args[1]:
+        args = args + ["-p", f"bag:={tmp_path / 'bag'}"]
+    p = graph.node("recorder", *args)
+    assert p.wait(60) == 1
+    assert "cannot create bag" in p.text() and words in p.text(), p.text()
+    assert not (tmp_path / "bag").exists()
+
+
+def test_missing_controller_ends_plant_with_error(graph):
+    graph.node("trajectory")
+    plant = graph.node("plant", "-p", "startup_timeout:=2.0")
+    assert plant.wait(60) == 1
+    assert "no controller publishes on /effort_controller/commands" in plant.text()
+
+
+def test_missing_reference_ends_plant_with_error(graph):
+    graph.node("fsmc_controller")
+    plant = graph.node("plant", "-p", "startup_timeout:=2.0")
+    assert plant.wait(60) == 1
+    assert "no trajectory publishes on /reference_trajectory" in plant.text()
+
+
+def test_controller_stops_replying_ends_plant_within_timeout(graph):
+    ctrl = graph.node("smc_controller")
+    graph.node("trajectory")
+    plant = graph.node("plant", "-p", "command_timeout:=1.0", "-p", "duration:=0.0",
+                       "-p", "publish_markers:=false")
+    assert plant.wait_for("graph complete", 60)
+    ctrl.signal(signal.SIGKILL)
+    assert plant.wait(30) == 1
+    assert "within command_timeout=1.0 s" in plant.text()
+
+
+def test_second_controller_ends_plant_with_error(graph):
+    graph.node("trajectory")
+    graph.node("smc_controller")
+    graph.node("fsmc_controller")
+    plant = graph.node("plant", "-p", "duration:=0.0", "-p", "startup_timeout:=30.0")
+    assert plant.wait(60) == 1
+    assert "2 publishers on /effort_controller/commands" in plant.text()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signals_end_every_node_with_0(graph, tmp_path, sig):
+    procs = [graph.node("trajectory"), graph.node("fsmc_controller"),
+             graph.node("recorder", "-p", f"bag:={tmp_path / 'b'}"),
+             graph.node("plant", "-p", "duration:=0.0")]
+    assert procs[-1].wait_for("graph complete", 60)
+    for p in procs:
+        p.signal(sig)
+    for p in procs:
+        assert p.wait(30) == 0, p.text()
+    assert (tmp_path / "b" / "metadata.yaml").exists()
+
+
+def test_realtime_mode_runs_and_reports(graph, tmp_path):
+    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--mode", "realtime",
+                  "--duration", "2", "--log-dir", str(tmp_path / "logs"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    log = (tmp_path / "logs" / "plant.log").read_text()
+    assert "steps without a fresh command" in log and "latency mean" in log
+    assert "mode=realtime, steps=2000" in log
+
+
+def test_run_reports_failing_node(graph, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("fsmc_controller:\n  ros__parameters:\n    kd: [0.0, 5.0]\n")
+    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--params", str(bad),
+                  "--duration", "1")
+    assert r.returncode == 1
+    assert "fsmc_controller failed (exit 1)" in r.stderr and "'kd' = [0.0, 5.0]" in r.stderr

@@ -1,0 +1,126 @@
+"""Bad messages on the wire and runtime parameter changes, against real node processes."""
+
+import math
+import time
+
+import pytest
+import rclpy
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from uw_manipulator.nodes._common import DATA_QOS
+
+
+@pytest.fixture
+def ros(graph):
+    """An rclpy node in the test process, on the test's own domain."""
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=graph.domain)
+    node = rclpy.create_node("tester", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        yield node, ex
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def spin_until(ex, cond, timeout=30.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not cond():
+        ex.spin_once(timeout_sec=0.05)
+    return cond()
+
+
+def test_plant_rejects_bad_commands_and_keeps_going(graph, ros):
+    node, ex = ros
+    bad = [[math.nan, 0.0], [1.0], [1e9, 0.0], [math.inf, 1.0]]
+    pub = node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
+    efforts = []
+
+    def on_state(msg):
+        efforts.append(list(msg.effort))
+        k = len(efforts) - 1
+        data = bad[k % 4] if k % 2 else [float(k), -float(k)]   # every other command is bad
+        pub.publish(Float64MultiArray(data=data))
+    node.create_subscription(JointState, "/joint_states", on_state, DATA_QOS)
+    graph.node("trajectory")
+    plant = graph.node("plant", "-p", "duration:=0.02", "-p", "max_command:=1e6",
+                       "-p", "stats_period:=0.0")
+    assert spin_until(ex, lambda: plant.popen.poll() is not None, 60)
+    assert plant.wait() == 0, plant.text()
+    text = plant.text()
+    assert "rejected_commands=10" in text
+    assert text.count("rejected command on /effort_controller/commands") <= 2  # throttled
+    # a rejected command holds the last valid torque: effort after step 2k+1 equals command 2k
+    for k in range(1, 19, 2):
+        assert efforts[k + 1] == [float(k - 1), -float(k - 1)], efforts[:k + 2]
+
+
+def test_plant_applies_zero_after_bad_command_when_configured(graph, ros):
+    node, ex = ros
+    pub = node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
+    efforts = []
+
+    def on_state(msg):
+        efforts.append(list(msg.effort))
+        pub.publish(Float64MultiArray(data=[5.0, 5.0] if len(efforts) == 1 else [math.nan] * 2))
+    node.create_subscription(JointState, "/joint_states", on_state, DATA_QOS)
+    graph.node("trajectory")
+    plant = graph.node("plant", "-p", "duration:=0.005", "-p", "on_bad_command:=zero")
+    assert spin_until(ex, lambda: plant.popen.poll() is not None, 60)
+    assert plant.wait() == 0
+    assert efforts[1] == [5.0, 5.0] and efforts[2:] == [[0.0, 0.0]] * 3
+
+
+def test_controller_rejects_bad_joint_states(graph, ros):
+    node, ex = ros
+    pub = node.create_publisher(JointState, "/joint_states", DATA_QOS)
+    cmds = []
+    node.create_subscription(Float64MultiArray, "/effort_controller/commands",
+                             lambda m: cmds.append(list(m.data)), DATA_QOS)
+    graph.node("trajectory")
+    ctrl = graph.node("fsmc_controller")
+    assert ctrl.wait_for("fsmc controller", 60)
+    assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, 30)
+    time.sleep(0.5)
+    for name, pos in ((["a", "b"], [0.0, 0.0]), (["joint1", "joint2"], [0.0]),
+                      (["joint1", "joint2"], [math.nan, 0.0])):
+        msg = JointState(name=name, position=pos, velocity=[0.0, 0.0])
+        pub.publish(msg)
+    spin_until(ex, lambda: "rejected joint state" in ctrl.text(), 10)
+    assert ctrl.popen.poll() is None and not cmds
+    assert "rejected joint state" in ctrl.text()
+
+
+def _set(node, ex, target, name, value: ParameterValue):
+    cli = node.create_client(SetParameters, f"/{target}/set_parameters")
+    assert cli.wait_for_service(timeout_sec=30)
+    fut = cli.call_async(SetParameters.Request(parameters=[ParameterMsg(name=name,
+                                                                        value=value)]))
+    assert spin_until(ex, fut.done, 30)
+    return fut.result().results[0]
+
+
+def test_runtime_parameter_changes(graph, ros):
+    node, ex = ros
+    ctrl = graph.node("fsmc_controller")
+    assert ctrl.wait_for("fsmc controller", 60)
+    arr = ParameterType.PARAMETER_DOUBLE_ARRAY
+    ok = _set(node, ex, "fsmc_controller", "epsilon",
+              ParameterValue(type=arr, double_array_value=[900.0, 700.0]))
+    assert ok.successful, ok.reason
+    bad = _set(node, ex, "fsmc_controller", "epsilon",
+               ParameterValue(type=arr, double_array_value=[-1.0, 700.0]))
+    assert not bad.successful and "'epsilon'" in bad.reason and "[0, 1e+12]" in bad.reason
+    unsafe = _set(node, ex, "fsmc_controller", "dt",
+                  ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1e-4))
+    assert not unsafe.successful and "restart" in unsafe.reason
+    assert ctrl.wait_for(r"parameters changed: epsilon=\[900.0, 700.0\]", 10)

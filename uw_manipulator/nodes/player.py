@@ -1,0 +1,134 @@
+"""``player``: republishes a bag with its recorded timing (scaled by ``rate``) and ``/clock``.
+
+Messages go out serialized, exactly as recorded, in their recorded order.  The bag's own
+``/clock`` messages are replayed; a bag without ``/clock`` gets one from the log times.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+
+import yaml
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+
+from uw_manipulator.bag import BagError, bag_file, channel_info, iter_messages
+from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
+                                          run_node, set_stamp)
+
+
+def _qos(offered: str) -> QoSProfile:
+    """A publisher QoS like the recorded publishers'."""
+    try:
+        prof = (yaml.safe_load(offered) or [{}])[0]
+    except yaml.YAMLError:
+        prof = {}
+    reliable = str(prof.get("reliability", "reliable")).lower() in ("reliable", "1")
+    latched = str(prof.get("durability", "volatile")).lower() in ("transient_local", "1")
+    return QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE)
+
+
+class PlayerNode(SchemaNode):
+    NODE_NAME = "player"
+
+    def __init__(self):
+        super().__init__("player")
+        v = self.values
+        if not v["bag"]:
+            raise StartupError("parameter 'bag' = '' is not allowed: expected a bag directory")
+        try:
+            self.file = bag_file(v["bag"])
+            chans = channel_info(self.file)
+        except (BagError, OSError) as exc:
+            raise StartupError(str(exc)) from None
+        wanted = {t for t in v["topics"] if t}
+        self.pubs = {}
+        for topic, msgtype, offered in chans:
+            if (wanted and topic not in wanted) or (topic == CLOCK_TOPIC and
+                                                     not v["publish_clock"]):
+                continue
+            pkg, _, name = msgtype.partition("/msg/")
+            try:
+                cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+            except (ImportError, AttributeError):
+                self.get_logger().warning(f"skipping {topic}: type {msgtype} not installed")
+                continue
+            self.pubs[topic] = self.create_publisher(cls, topic, _qos(offered))
+        self.has_clock = any(t == CLOCK_TOPIC for t, _, _ in chans)
+        if v["publish_clock"] and not self.has_clock:
+            self.pubs[CLOCK_TOPIC] = self.create_publisher(Clock, CLOCK_TOPIC, 10)
+        self.published = 0
+        self.passes = 0
+        self.t_wait = time.monotonic()
+        self.messages = None
+        self.timer = self.wall_timer(0.001, self.tick)
+        self.get_logger().info(f"playing {self.file} at rate {v['rate']:g}"
+                               + (" in a loop" if v["loop"] else ""))
+
+    def ready(self) -> bool:
+        v = self.values
+        waited = time.monotonic() - self.t_wait
+        if waited < v["startup_delay"]:
+            return False
+        need = v["wait_for_subscribers"]
+        if need and waited < v["startup_timeout"]:
+            return all(p.get_subscription_count() >= need for p in self.pubs.values())
+        return True
+
+    def start_pass(self):
+        v = self.values
+        self.messages = iter_messages(self.file, list(self.pubs))
+        self.t0_bag = None
+        self.t0_wall = time.monotonic()
+        self.pending = None
+        self.skip_ns = int(v["start"] * 1e9)
+
+    def tick(self):
+        if self.messages is None:
+            if not self.ready():
+                return
+            self.start_pass()
+        v = self.values
+        now = time.monotonic()
+        while True:
+            if self.pending is None:
+                self.pending = next(self.messages, None)
+                if self.pending is None:
+                    return self.end_pass()
+            topic, _, t, data = self.pending
+            if self.t0_bag is None:
+                self.t0_bag = t
+            if t - self.t0_bag < self.skip_ns:
+                self.pending = None
+                continue
+            due = self.t0_wall + (t - self.t0_bag - self.skip_ns) / 1e9 / v["rate"]
+            if due > now:
+                return
+            if v["publish_clock"] and not self.has_clock:
+                clk = Clock()
+                set_stamp(clk.clock, t)
+                self.pubs[CLOCK_TOPIC].publish(serialize_message(clk))
+            self.pubs[topic].publish(data)
+            self.published += 1
+            self.pending = None
+
+    def end_pass(self):
+        self.passes += 1
+        if self.values["loop"]:
+            self.start_pass()
+            return
+        raise NodeFinished(0, f"played {self.published} messages from {self.file}")
+
+
+def main(args=None):
+    return run_node(PlayerNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

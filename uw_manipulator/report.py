@@ -1,0 +1,157 @@
+"""Figures, metrics tables and an HTML page from recorded runs (no rclpy here).
+
+Runs are grouped by their bag names: ``s41_<variant>`` (Section 4.1), ``s42_<controller>_<T>``
+(Section 4.2, one group per control period); anything else goes into one group.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from uw_manipulator import plotting
+from uw_manipulator.bag import read_run
+from uw_manipulator.metrics import METRIC_LABELS, summarize
+
+S41_LABELS = {"no_water": "no water terms", "drag_added_mass": "drag + added mass",
+              "buoyancy": "buoyancy only", "all_water": "drag + added mass + buoyancy"}
+
+
+def group_runs(runs: dict) -> dict[str, dict]:
+    """``{bag name: SimResult}`` → ``{group title: {label: bag name}}`` (see module doc)."""
+    groups: dict[str, dict] = {}
+    for name, res in runs.items():
+        if name.startswith("s41_"):
+            key = name[4:]
+            groups.setdefault("Section 4.1: hydrodynamic effects (CT-PD designed in air)",
+                              {})[S41_LABELS.get(key, key)] = name
+        elif name.startswith("s42_"):
+            dt = res.meta.get("dt") or float(np.median(np.diff(res.t)))
+            title = f"Section 4.2: SMC vs FSMC, T_s = {dt * 1e3:g} ms"
+            groups.setdefault(title, {})[name[4:].split("_")[0].upper()] = name
+        else:
+            groups.setdefault("Runs", {})[name] = name
+    return groups
+
+
+def _save(fig_axes, path: Path) -> str:
+    fig, _ = fig_axes
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path.name
+
+
+def _slug(title: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in title.lower()).strip("_")[:40]
+
+
+def metrics_markdown(metrics: dict) -> str:
+    """One table: a row per run, a column per metric and joint."""
+    keys = list(METRIC_LABELS)
+    head = "| run | " + " | ".join(f"{METRIC_LABELS[k][0]} ({METRIC_LABELS[k][1]}) j1 / j2"
+                                   for k in keys) + " |"
+    lines = [head, "|" + "---|" * (len(keys) + 1)]
+    for name, m in metrics.items():
+        cells = [" / ".join(f"{v:.4g}" for v in m[k]) for k in keys]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
+                progress=print) -> dict:
+    """Write PNG figures, ``metrics.md``, ``metrics.json`` and ``index.html`` into ``out``.
+
+    Parameters
+    ----------
+    runs : dict
+        ``{name: SimResult}`` (names as bag names, see :func:`group_runs`).
+    out : Path
+        Output directory (created).
+    animate : bool
+        Also write ``arms.gif`` of the SMC and FSMC runs (or the first two runs).
+    arm : tuple
+        Link lengths (m) for the animation.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    groups = group_runs(runs)
+    metrics = {name: summarize(r) for name, r in runs.items()}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    md = ["# Metrics\n"]
+    sections = []
+    for title, members in groups.items():
+        res = {label: runs[name] for label, name in members.items()}
+        slug = _slug(title)
+        figs = [_save(plotting.plot_tracking(res, "position", f"{title}: joint angles"),
+                      out / f"{slug}_angles.png"),
+                _save(plotting.plot_tracking(res, "velocity", f"{title}: joint velocities"),
+                      out / f"{slug}_velocities.png"),
+                _save(plotting.plot_errors(res, f"{title}: tracking error"),
+                      out / f"{slug}_errors.png"),
+                _save(plotting.plot_torques(res, f"{title}: torque inputs"),
+                      out / f"{slug}_torques.png")]
+        if any("s" in r.internals for r in res.values()):
+            figs.append(_save(plotting.plot_sliding_surface(res, f"{title}: sliding surface"),
+                              out / f"{slug}_surface.png"))
+        table = metrics_markdown({label: metrics[name] for label, name in members.items()})
+        md += [f"## {title}\n", table]
+        sections.append((title, figs, table))
+        progress(f"report: {title} ({len(figs)} figures)")
+    figs = [_save(plotting.plot_membership(), out / "fuzzy_membership.png"),
+            _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
+    sections.append(("Fuzzy system (Table 1 rules, Gaussian sets)", figs, ""))
+    (out / "metrics.md").write_text("\n".join(md))
+    gif = None
+    if animate:
+        first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
+        pick = {k: runs[first[k]] for k in ("SMC", "FSMC") if k in first}
+        if len(pick) < 2:
+            pick = dict(list(runs.items())[:2])
+        if pick:
+            gif = "arms.gif"
+            fig, _ = plotting.animate_arms(pick, arm[0], arm[1], out / gif, fps=12)
+            plt.close(fig)
+            progress("report: animation arms.gif")
+    _write_html(out, sections, gif)
+    return metrics
+
+
+def _md_table_html(table: str) -> str:
+    rows = [r.strip().strip("|").split("|") for r in table.strip().splitlines() if r.strip()]
+    if len(rows) < 2:
+        return ""
+    head, body = rows[0], rows[2:]
+    th = "".join(f"<th>{html.escape(c.strip())}</th>" for c in head)
+    trs = "".join("<tr>" + "".join(f"<td>{html.escape(c.strip())}</td>" for c in r) + "</tr>"
+                  for r in body)
+    return f"<table><tr>{th}</tr>{trs}</table>"
+
+
+def _write_html(out: Path, sections, gif):
+    parts = ["<!doctype html><meta charset='utf-8'><title>uw_manipulator report</title>",
+             "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
+             "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
+             "padding:3px}img{max-width:100%}</style>",
+             "<h1>uw_manipulator: Huang &amp; Wang (2023) simulation studies</h1>"]
+    if gif:
+        parts.append(f"<h2>The arms</h2><img src='{gif}' alt='arm animation'>")
+    for title, figs, table in sections:
+        parts.append(f"<h2>{html.escape(title)}</h2>")
+        parts.append(_md_table_html(table))
+        parts += [f"<p><img src='{f}' alt='{html.escape(f)}'></p>" for f in figs]
+    (out / "index.html").write_text("\n".join(parts))
+
+
+def load_bags(paths) -> dict:
+    """``{bag name: SimResult}`` for bag directories (names made unique)."""
+    runs = {}
+    for p in paths:
+        name = Path(p).name
+        while name in runs:
+            name += "'"
+        runs[name] = read_run(p)
+    return runs
