@@ -274,10 +274,10 @@ RECORDER = [
           "discovered, so that no early message is lost"),
     Param("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none")),
     Param("chunk_size", 262144, "bytes per MCAP chunk", "B", 1024, 2**30),
-    Param("flush_period", 1.0, "wall time between chunk flushes (data safe after kill -9)",
-          "s", 0, 3600, True),
-    Param("discovery_period", 0.2, "wall time between looks for new topics", "s", 0, 3600,
-          True),
+    Param("flush_period", 1.0, "wall time between chunk flushes (data safe after kill -9); "
+          "0: only when a chunk is full", "s", 0, 3600),
+    Param("discovery_period", 0.2, "wall time between looks for new topics; 0: only the "
+          "topics subscribed at start", "s", 0, 3600),
     Param("min_free_mb", 64, "refuse to start with less free disk space", "MiB", 0, 2**20),
 ]
 

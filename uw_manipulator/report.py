@@ -94,8 +94,11 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
                       out / f"{slug}_errors.png"),
                 _save(plotting.plot_torques(res, f"{title}: torque inputs"),
                       out / f"{slug}_torques.png")]
-        if any("s" in r.internals for r in res.values()):
-            figs.append(_save(plotting.plot_sliding_surface(res, f"{title}: sliding surface"),
+        sliding = {k: r for k, r in res.items()
+                   if "s" in r.internals and r.meta.get("controller") != "ctpd"}
+        if sliding:
+            figs.append(_save(plotting.plot_sliding_surface(sliding,
+                                                            f"{title}: sliding surface"),
                               out / f"{slug}_surface.png"))
         table = metrics_markdown({label: metrics[name] for label, name in members.items()})
         md += [f"## {title}\n", table]

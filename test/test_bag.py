@@ -1,0 +1,170 @@
+"""Bags: real rosbag2/MCAP (checked with the independent rosbags reader), crash safety,
+record → replay → record, and the report."""
+
+import json
+import signal
+import time
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
+
+from uw_manipulator.bag import (BagWriter, decode_messages, has_summary, iter_messages,
+                                message_definition, read_run, repair)
+from uw_manipulator.launcher import graph_topics
+from uw_manipulator.metrics import summarize
+from uw_manipulator.paths import SOURCE_ROOT
+
+PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
+LOCKSTEP_TOPICS = ["/clock", "/joint_states", "/reference_trajectory",
+                   "/effort_controller/commands", "/fsmc_controller/internals",
+                   "/plant/torque_breakdown"]
+
+
+def rosbags_read(bag):
+    """Every message rosbags yields, decoded: {topic: [(log time, message)]}."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    out = {}
+    with Reader(bag) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, store.deserialize_cdr(raw, conn.msgtype)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One recorded lockstep FSMC run of 0.5 s (500 steps)."""
+    from graphutil import GraphHarness
+    tmp = tmp_path_factory.mktemp("rec")
+    h = GraphHarness(tmp)
+    try:
+        r = h.cli("run", "--controller", "fsmc", "--params", PAPER, "--duration", "0.5",
+                  "--bag", str(tmp / "bag"))
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        h.cleanup()
+    return tmp / "bag"
+
+
+def test_writer_bag_opens_with_rosbags(tmp_path):
+    w = BagWriter(tmp_path / "b", compression="lz4")
+    w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    for k in range(50):
+        msg = JointState(name=["joint1", "joint2"], position=[0.1 * k, -0.1 * k],
+                         velocity=[0.0, 1.0], effort=[2.0, 3.0])
+        msg.header.stamp.sec = k
+        w.write("/joint_states", serialize_message(msg), k * 1_000_000_000)
+    w.close()
+    got = rosbags_read(tmp_path / "b")["/joint_states"]
+    assert len(got) == 50
+    assert [t for t, _ in got] == [k * 1_000_000_000 for k in range(50)]
+    np.testing.assert_array_equal(got[7][1].position, [0.1 * 7, -0.1 * 7])
+    meta = yaml.safe_load((tmp_path / "b" / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["b_0.mcap"] and info["message_count"] == 50
+
+
+def test_definitions_are_full_and_parse():
+    from rosbags.typesys import get_types_from_msg
+    d = message_definition("trajectory_msgs/msg/JointTrajectory")
+    assert "MSG: trajectory_msgs/JointTrajectoryPoint" in d
+    assert "MSG: builtin_interfaces/Duration" in d
+    assert get_types_from_msg(d.split("=" * 80)[0], "trajectory_msgs/msg/JointTrajectory")
+
+
+def test_lockstep_bag_counts_equal_steps(recorded):
+    meta = yaml.safe_load((recorded / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["topics_with_message_count"]}
+    for topic in LOCKSTEP_TOPICS:
+        assert counts[topic] == 500, (topic, counts)
+    assert has_summary(recorded)
+
+
+def test_rosbags_yields_every_message_with_published_values(recorded):
+    got = rosbags_read(recorded)
+    for topic in LOCKSTEP_TOPICS:
+        assert len(got[topic]) == 500, topic
+    run = read_run(recorded)
+    pos = np.array([m.position for _, m in got["/joint_states"]])
+    np.testing.assert_array_equal(pos, run.q)
+    cmds = np.array([m.data for _, m in got["/effort_controller/commands"]])
+    np.testing.assert_array_equal(cmds[:-1], run.tau[:-1])
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+              for _, m in got["/reference_trajectory"]]
+    assert stamps == [k * 1_000_000 for k in range(500)]
+    # log time is the sim time of reception: /clock messages are logged at their own value
+    clock = got["/clock"]
+    assert [t for t, _ in clock] == [m.clock.sec * 10**9 + m.clock.nanosec for _, m in clock]
+
+
+def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
+    bag = tmp_path / "crash"
+    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "flush_period:=0.2",
+                     "-p", "subscribe_at_start:=[" + ",".join(
+                         f"'{t}'" for t in graph_topics("fsmc")) + "]")
+    assert rec.wait_for("recording to", 60)
+    graph.node("trajectory")
+    graph.node("fsmc_controller")
+    plant = graph.node("plant", "-p", "duration:=0.0", "-p", "startup_subscribers:=2",
+                       "-p", "wait_for:=['/recorder/ready','/trajectory/ready',"
+                             "'/fsmc_controller/ready']")
+    assert plant.wait_for("graph complete", 60)
+    time.sleep(2.0)
+    rec.signal(signal.SIGKILL)
+    rec.wait(10)
+    assert not has_summary(bag)
+    n_before = sum(1 for _ in iter_messages(bag))
+    assert n_before > 100
+    counts = repair(bag)
+    assert has_summary(bag) and sum(counts.values()) == n_before
+    got = rosbags_read(bag)
+    assert {t: len(v) for t, v in got.items()} == {t: c for t, c in counts.items() if c}
+
+
+def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path):
+    again = tmp_path / "again"
+    topics = "[" + ",".join(f"'{t}'" for t in graph_topics("fsmc")) + "]"
+    rec = graph.node("recorder", "-p", f"bag:={again}", "-p", f"subscribe_at_start:={topics}",
+                     "-p", "discovery_period:=0.0")
+    assert rec.wait_for("recording to", 60)
+    r = graph.cli("replay", str(recorded), "--rate", "4", "--wait-for-subscribers", "1")
+    assert r.returncode == 0, r.stdout + r.stderr
+    time.sleep(1.0)
+    rec.signal(signal.SIGINT)
+    assert rec.wait(30) == 0
+    first = {}
+    for topic, _, t, data in iter_messages(recorded, LOCKSTEP_TOPICS):
+        first.setdefault(topic, []).append(bytes(data))
+    second = {}
+    for topic, _, t, data in iter_messages(again, LOCKSTEP_TOPICS):
+        second.setdefault(topic, []).append(bytes(data))
+    for topic in LOCKSTEP_TOPICS:
+        assert second[topic] == first[topic], topic
+    np.testing.assert_array_equal(read_run(again).q, read_run(recorded).q)
+
+
+def test_report_from_bags(recorded, tmp_path):
+    from uw_manipulator.report import load_bags, make_report
+    out = tmp_path / "rep"
+    metrics = make_report(load_bags([recorded]), out, animate=True, progress=lambda s: None)
+    for name in ("index.html", "metrics.md", "metrics.json", "arms.gif",
+                 "fuzzy_membership.png", "fuzzy_surface.png", "runs_angles.png",
+                 "runs_errors.png", "runs_torques.png", "runs_surface.png"):
+        assert (out / name).stat().st_size > 100, name
+    saved = json.loads((out / "metrics.json").read_text())
+    np.testing.assert_allclose(saved["bag"]["rms_error"],
+                               summarize(read_run(recorded))["rms_error"], rtol=1e-12)
+    assert metrics["bag"]["peak_torque"][0] > 0
+
+
+def test_decode_matches_rosbags_for_markers(recorded):
+    ours = [m for t, _, m in decode_messages(recorded, ["/plant/markers"])]
+    theirs = rosbags_read(recorded)["/plant/markers"]
+    assert len(ours) == len(theirs) > 0
+    assert ours[0].markers[1].points[1].x == theirs[0][1].markers[1].points[1].x
