@@ -447,3 +447,28 @@ def runtime_gains(kind: str, values: dict) -> dict:
     out = {n: values[n] for n in names}
     out["tau_max"] = _limit(values)
     return out
+
+
+def schema_markdown() -> str:
+    """Parameter tables of every node (the README's parameter section is made with this)."""
+    out = []
+    for node, params in SCHEMAS.items():
+        out.append(f"#### `{node}`\n\n| parameter | default | allowed | runtime | meaning |\n"
+                   "|---|---|---|---|---|")
+        for p in params:
+            default = p.default
+            if isinstance(default, float):
+                default = f"{default:g}"
+            if node.endswith("controller") and p.name.startswith("nominal."):
+                continue
+            out.append(f"| `{p.name}` | `{default}` | {p.allowed()} | "
+                       f"{'yes' if p.runtime else 'no'} | {p.description} |")
+        if node.endswith("controller"):
+            out.append("| `nominal.*` | as the plant's | as the plant's | no | the controller's "
+                       "nominal model: every arm parameter of the plant, prefixed `nominal.` |")
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(schema_markdown())

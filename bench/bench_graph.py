@@ -1,0 +1,126 @@
+"""Graph benchmarks: DDS round trip, lockstep real-time factor, recorder throughput.
+
+Run: ``python bench/bench_graph.py`` (about 3 minutes; prints a Markdown table).  Every process
+it starts runs in its own ROS domain and process group and is ended by its id.
+"""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from uw_manipulator.bag import BagWriter
+from uw_manipulator.launcher import node_command, node_env, run_graph
+from uw_manipulator.paths import config_file
+
+HERE = Path(__file__).resolve().parent
+DOMAIN = 60 + os.getpid() % 30
+
+
+def round_trip_us(n=3000) -> float:
+    env = node_env(DOMAIN)
+    b = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), "b"], env=env,
+                         start_new_session=True)
+    try:
+        out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), "a", str(n)], env=env,
+                             capture_output=True, text=True, timeout=120)
+        return float(out.stdout.strip().splitlines()[-1])
+    finally:
+        os.killpg(b.pid, signal.SIGINT)
+        b.wait(20)
+
+
+def lockstep(kind: str, tmp: Path, duration=10.0) -> dict:
+    out = run_graph(kind, [str(config_file("paper.yaml"))], tmp / f"rtf_{kind}",
+                    duration=duration, domain_id=DOMAIN)
+    if out.code:
+        raise RuntimeError(out.message)
+    text = (tmp / f"rtf_{kind}" / "plant.log").read_text()
+    m = re.search(r"steps=(\d+), sim_time_s=([0-9.]+), wall_time_s=([0-9.]+)", text)
+    steps, sim, wall = int(m.group(1)), float(m.group(2)), float(m.group(3))
+    return {"rtf": sim / wall, "cycle_us": wall / steps * 1e6}
+
+
+BLASTER = """
+import sys, time, rclpy
+from std_msgs.msg import Float64MultiArray
+from uw_manipulator.nodes._common import DATA_QOS
+n, size = int(sys.argv[1]), int(sys.argv[2])
+rclpy.init(); node = rclpy.create_node('blaster')
+pub = node.create_publisher(Float64MultiArray, '/blast', DATA_QOS)
+while pub.get_subscription_count() < 1: time.sleep(0.05)
+time.sleep(1.0)
+msg = Float64MultiArray(data=[0.5] * size)
+for i in range(n):
+    pub.publish(msg)
+time.sleep(2.0)
+"""
+
+
+def recorder_throughput(tmp: Path, compression: str, n=20000, size=16) -> tuple:
+    env = node_env(DOMAIN)
+    bag = tmp / f"blast_{compression}_{size}"
+    rec = subprocess.Popen(node_command("recorder", [
+        "-p", f"bag:={bag}", "-p", f"compression:={compression}",
+        "-p", "subscribe_at_start:=['/blast=std_msgs/msg/Float64MultiArray']"]),
+        env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        subprocess.run([sys.executable, "-c", BLASTER, str(n), str(size)], env=env, timeout=300)
+    finally:
+        os.killpg(rec.pid, signal.SIGINT)
+        rec.wait(30)
+    from uw_manipulator.bag import iter_messages
+    times = [t for _, _, t, _ in iter_messages(bag)]
+    span = (times[-1] - times[0]) / 1e9
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    mb = (n * (8 * size + 8)) / 1e6
+    size_on_disk = (bag / f"{bag.name}_0.mcap").stat().st_size
+    return meta["message_count"], len(times) / span, mb / span, size_on_disk
+
+
+def writer_only(tmp: Path, compression: str, n=200000, size=16) -> tuple:
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+    data = serialize_message(Float64MultiArray(data=[0.5] * size))
+    w = BagWriter(tmp / f"w_{compression}", compression=compression)
+    w.add_topic("/x", "std_msgs/msg/Float64MultiArray")
+    t0 = time.perf_counter()
+    for i in range(n):
+        w.write("/x", data, i)
+    w.close()
+    dt = time.perf_counter() - t0
+    return n / dt, n * len(data) / dt / 1e6
+
+
+def main():
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; domain {DOMAIN}")
+    rtt = round_trip_us()
+    print("\n| measure | value |\n|---|---|")
+    print(f"| DDS round trip between two rclpy processes (Fast DDS, reliable) | {rtt:.0f} µs |")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for kind in ("smc", "fsmc", "bsmc", "ctpd"):
+            r = lockstep(kind, tmp)
+            print(f"| lockstep {kind.upper()}, dt = 1 ms, 10 s: real-time factor | {r['rtf']:.2f} "
+                  f"(cycle {r['cycle_us']:.0f} µs = {r['cycle_us'] / rtt:.1f} round trips) |")
+        for comp in ("none", "lz4", "zstd"):
+            rate, mbs = writer_only(tmp, comp)
+            print(f"| bag writer alone, {comp}, 144 B messages | {rate:,.0f} msg/s, "
+                  f"{mbs:.1f} MB/s |")
+        for comp in ("none", "zstd"):
+            for size in (16, 1250):
+                count, rate, mbs, fsize = recorder_throughput(tmp, comp, size=size,
+                                                              n=20000 if size < 100 else 5000)
+                print(f"| recorder via raw subscription, {comp}, {8 * size + 8} B messages | "
+                      f"{rate:,.0f} msg/s, {mbs:.1f} MB/s, {count} recorded, file "
+                      f"{fsize / 1e6:.2f} MB |")
+
+
+if __name__ == "__main__":
+    main()
