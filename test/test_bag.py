@@ -168,3 +168,42 @@ def test_decode_matches_rosbags_for_markers(recorded):
     theirs = rosbags_read(recorded)["/plant/markers"]
     assert len(ours) == len(theirs) > 0
     assert ours[0].markers[1].points[1].x == theirs[0][1].markers[1].points[1].x
+
+
+def test_recorder_picks_up_topics_that_appear_late(graph, tmp_path):
+    """No topic given: the recorder finds /reference_trajectory once the trajectory starts."""
+    import rclpy
+    from rclpy.context import Context
+    from rosgraph_msgs.msg import Clock
+
+    from uw_manipulator.nodes._common import DATA_QOS
+
+    bag = tmp_path / "late"
+    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "regex:=^/reference",
+                     "-p", "discovery_period:=0.1")
+    assert rec.wait_for("recording to", 60)
+    time.sleep(1.0)
+    graph.node("trajectory")
+    assert rec.wait_for(r"subscribed to /reference_trajectory", 60)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=graph.domain)
+    node = rclpy.create_node("ticker", context=ctx)
+    try:
+        pub = node.create_publisher(Clock, "/clock", DATA_QOS)
+        end = time.monotonic() + 30
+        while pub.get_subscription_count() < 1 and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        for k in range(50):
+            msg = Clock()
+            msg.clock.nanosec = k * 1000
+            pub.publish(msg)
+            time.sleep(0.01)
+        time.sleep(1.0)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    rec.signal(signal.SIGINT)
+    assert rec.wait(30) == 0
+    topics = [t for t, _, _, _ in iter_messages(bag)]
+    assert set(topics) == {"/reference_trajectory"} and len(topics) == 50

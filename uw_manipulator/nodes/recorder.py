@@ -100,6 +100,7 @@ class RecorderNode(SchemaNode):
             now = self.sim_ns if self.sim_ns is not None else self.get_clock().now().nanoseconds
             self.writer.write(topic, data, now)
         self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
+        self.get_logger().info(f"subscribed to {topic} ({msgtype})")
 
     def on_shutdown(self):
         self.writer.close()
