@@ -34,7 +34,7 @@ setup(
         "networkx>=3",
         "pyyaml>=6",
         "matplotlib>=3.8",
-        "mcap>=1.2",
+        "mcap>=1.6",  # Writer.flush
         "mcap-ros2-support>=0.5",
     ],
     extras_require={

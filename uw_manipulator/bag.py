@@ -189,9 +189,7 @@ class BagWriter:
 
     def flush(self):
         """Push the open chunk to disk (crash safety) and refresh metadata.yaml."""
-        # The mcap writer has no public call for this; closing the chunk early is harmless.
-        self._writer._Writer__finalize_chunk()
-        self._fh.flush()
+        self._writer.flush()   # finishes the open chunk and writes it through to the file
         self.write_metadata()
 
     def close(self):
@@ -249,8 +247,9 @@ def bag_file(path) -> Path:
     return files[0]
 
 
-def iter_messages(path, topics=None):
-    """Yield ``(topic, msgtype, log_time_ns, data)`` in file order (works on truncated files)."""
+def _stream(path, topics=None):
+    """Yield ``(channel, schema, message)`` records in file order; a truncated tail (a recorder
+    that died) ends the stream instead of raising."""
     wanted = set(topics) if topics else None
     with open(bag_file(path), "rb") as fh:
         schemas: dict[int, Schema] = {}
@@ -264,9 +263,15 @@ def iter_messages(path, topics=None):
                 elif isinstance(rec, Message):
                     ch = channels[rec.channel_id]
                     if wanted is None or ch.topic in wanted:
-                        yield ch.topic, schemas[ch.schema_id].name, rec.log_time, rec.data
+                        yield ch, schemas[ch.schema_id], rec
         except (McapError, EOFError, ValueError):
-            pass  # a truncated tail after a crash ends the stream
+            pass
+
+
+def iter_messages(path, topics=None):
+    """Yield ``(topic, msgtype, log_time_ns, data)`` in file order (works on truncated files)."""
+    for ch, schema, rec in _stream(path, topics):
+        yield ch.topic, schema.name, rec.log_time, rec.data
 
 
 def channel_info(path) -> list[tuple[str, str, str]]:
@@ -325,27 +330,12 @@ def decode_messages(path, topics=None):
     from mcap_ros2.decoder import DecoderFactory
 
     factory = DecoderFactory()
-    wanted = set(topics) if topics else None
     decoders = {}
-    with open(bag_file(path), "rb") as fh:
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        try:
-            for rec in StreamReader(fh, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels[rec.channel_id]
-                    if wanted is not None and ch.topic not in wanted:
-                        continue
-                    dec = decoders.get(ch.id)
-                    if dec is None:
-                        dec = decoders[ch.id] = factory.decoder_for("cdr", schemas[ch.schema_id])
-                    yield ch.topic, rec.log_time, dec(rec.data)
-        except (McapError, EOFError, ValueError):
-            pass  # truncated tail
+    for ch, schema, rec in _stream(path, topics):
+        dec = decoders.get(ch.id)
+        if dec is None:
+            dec = decoders[ch.id] = factory.decoder_for("cdr", schema)
+        yield ch.topic, rec.log_time, dec(rec.data)
 
 
 def _ns(stamp) -> int:
