@@ -138,3 +138,59 @@ def test_run_reports_failing_node(graph, tmp_path):
                   "--duration", "1")
     assert r.returncode == 1
     assert "fsmc_controller failed (exit 1)" in r.stderr and "'kd' = [0.0, 5.0]" in r.stderr
+
+
+def _graph_pids(marker: str) -> list[int]:
+    """Processes whose command line mentions ``marker`` (the run's log directory)."""
+    import os
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/cmdline", "rb") as fh:
+                    if marker.encode() in fh.read():
+                        pids.append(int(d))
+            except OSError:
+                pass
+    return pids
+
+
+def _start_run(graph, tmp_path):
+    import subprocess
+    import sys
+    logs = tmp_path / "logs"
+    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+                          "smc", "--params", PAPER, "--duration", "0", "--log-dir", str(logs)],
+                         env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    from graphutil import Proc
+    graph.procs.append(Proc(p, tmp_path / "unused.log"))
+    (tmp_path / "unused.log").write_text("")
+    import time
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not (
+            (logs / "plant.log").exists() and "graph complete" in (logs / "plant.log").read_text()):
+        time.sleep(0.1)
+    assert "graph complete" in (logs / "plant.log").read_text()
+    return p, str(logs)
+
+
+def test_sigterm_stops_run_and_its_graph(graph, tmp_path):
+    p, marker = _start_run(graph, tmp_path)
+    # the plant names its overrides file in logs/ (the CLI names logs/ too)
+    assert len([q for q in _graph_pids(marker) if q != p.pid]) == 1
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert _graph_pids(marker) == []
+
+
+def test_killed_run_leaves_no_graph_behind(graph, tmp_path):
+    import time
+    p, marker = _start_run(graph, tmp_path)
+    p.kill()
+    p.wait(10)
+    end = time.monotonic() + 20
+    while _graph_pids(marker) and time.monotonic() < end:
+        time.sleep(0.2)
+    assert _graph_pids(marker) == []

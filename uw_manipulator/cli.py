@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 
 EXECUTABLES = ("plant", "trajectory", "smc_controller", "fsmc_controller", "bsmc_controller",
                "ctpd_controller", "recorder", "player")
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 class CliError(Exception):
@@ -184,6 +189,9 @@ def cmd_paper(args) -> int:
         prog = Progress(f"[{i}/{len(runs)}] {name}", args.duration or 10.0)
         res = run_graph(kind, files, logs_dir / name, duration=args.duration,
                         bag=bags_dir / name, domain_id=args.domain_id, progress=prog)
+        if res.code == 130:
+            prog.done("interrupted")
+            return 130
         if res.code != 0:
             prog.done("failed")
             raise CliError(f"run {name} failed: {res.message}")
@@ -272,6 +280,10 @@ def main(argv=None) -> int:
     if rest and args.command not in ("node",):
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
+    # SIGTERM stops a graph as cleanly as Ctrl-C (and works where SIGINT is ignored, as in
+    # background jobs); `node` leaves signals to rclpy.
+    if args.command != "node":
+        signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         return args.func(args)
     except (CliError, ParameterError, ValueError, FileNotFoundError, BagError) as exc:

@@ -22,6 +22,16 @@ from uw_manipulator.config import CONTROLLER_NODES
 PROGRESS_RE = re.compile(r"progress t=([0-9.]+) s")
 
 
+def _die_with_parent():
+    """In the child: get SIGTERM if the launching process dies (Linux), so a killed
+    ``uw-manipulator run`` leaves no graph behind in its separate process group."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def node_command(exe: str, ros_args=()) -> list[str]:
     """The command line that runs node ``exe`` with this interpreter."""
     cmd = [sys.executable, "-u", "-m", f"uw_manipulator.nodes.{exe}"]
@@ -71,7 +81,8 @@ class Graph:
         fh = open(log, "w")
         kw = {"process_group": 0} if self.pgid is None else {"process_group": self.pgid}
         p = subprocess.Popen(node_command(exe, ros_args), stdout=fh, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, env=self.env, **kw)
+                             stdin=subprocess.DEVNULL, env=self.env,
+                             preexec_fn=_die_with_parent, **kw)
         fh.close()
         if self.pgid is None:
             self.pgid = p.pid
