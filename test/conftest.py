@@ -1,10 +1,16 @@
 """Shared fixtures: random states and the paper's arm."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from uw_manipulator.model import ArmModel
 from uw_manipulator.params import ArmParams
+
+
+#: The repository checkout (tests run against the installed package, which lives elsewhere).
+REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture

@@ -17,9 +17,9 @@ from uw_manipulator.bag import (BagWriter, decode_messages, has_summary, iter_me
                                 message_definition, read_run, repair)
 from uw_manipulator.launcher import graph_topics
 from uw_manipulator.metrics import summarize
-from uw_manipulator.paths import SOURCE_ROOT
+from conftest import REPO
 
-PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
+PAPER = str(REPO / "config" / "paper.yaml")
 LOCKSTEP_TOPICS = ["/clock", "/joint_states", "/reference_trajectory",
                    "/effort_controller/commands", "/fsmc_controller/internals",
                    "/plant/torque_breakdown"]

@@ -5,10 +5,10 @@ import sys
 
 import numpy as np
 
-from uw_manipulator.paths import SOURCE_ROOT
+from conftest import REPO
 from uw_manipulator.simulator import SimResult
 
-PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
+PAPER = str(REPO / "config" / "paper.yaml")
 
 
 def cli(*args, **kw):

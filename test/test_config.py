@@ -5,9 +5,9 @@ import math
 import pytest
 
 from uw_manipulator import config
-from uw_manipulator.paths import SOURCE_ROOT
+from conftest import REPO
 
-PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
+PAPER = str(REPO / "config" / "paper.yaml")
 
 
 def test_paper_yaml_matches_model_md():
@@ -27,7 +27,7 @@ def test_paper_yaml_matches_model_md():
 
 
 def test_overlays_apply_in_order():
-    root = SOURCE_ROOT / "config"
+    root = REPO / "config"
     files = config.load_yaml([PAPER, root / "fast.yaml", root / "section41.yaml",
                               root / "plant_no_water.yaml"])
     plant = config.node_params(files, "plant")

@@ -7,11 +7,11 @@ import pytest
 
 from uw_manipulator import config
 from uw_manipulator.bag import read_run
-from uw_manipulator.paths import SOURCE_ROOT
+from conftest import REPO
 from uw_manipulator.simulator import simulate
 
-PAPER = str(SOURCE_ROOT / "config" / "paper.yaml")
-FAST = str(SOURCE_ROOT / "config" / "fast.yaml")
+PAPER = str(REPO / "config" / "paper.yaml")
+FAST = str(REPO / "config" / "fast.yaml")
 
 
 def offline(kind, files, duration):

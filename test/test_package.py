@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from uw_manipulator.cli import EXECUTABLES
-from uw_manipulator.paths import SOURCE_ROOT
+from conftest import REPO
 
 PREFIX = Path(sys.prefix)
 
@@ -44,7 +44,7 @@ def test_each_installed_executable_starts_its_node(graph, tmp_path, exe):
 
 
 def test_package_xml_is_format_3_ament_python():
-    root = ET.parse(SOURCE_ROOT / "package.xml").getroot()
+    root = ET.parse(REPO / "package.xml").getroot()
     assert root.get("format") == "3" and root.findtext("name") == "uw_manipulator"
     assert root.find("export/build_type").text == "ament_python"
     deps = {e.text for e in root.findall("exec_depend")}
@@ -52,11 +52,11 @@ def test_package_xml_is_format_3_ament_python():
 
 
 def test_setup_cfg_puts_scripts_in_lib():
-    text = (SOURCE_ROOT / "setup.cfg").read_text()
+    text = (REPO / "setup.cfg").read_text()
     assert "script_dir=$base/lib/uw_manipulator" in text
     assert "install_scripts=$base/lib/uw_manipulator" in text
 
 
 def test_launch_file_compiles():
-    src = (SOURCE_ROOT / "launch/uw_manipulator.launch.py").read_text()
+    src = (REPO / "launch/uw_manipulator.launch.py").read_text()
     compile(src, "uw_manipulator.launch.py", "exec")

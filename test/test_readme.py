@@ -4,16 +4,16 @@ import re
 
 from uw_manipulator import config
 from uw_manipulator.cli import EXECUTABLES
-from uw_manipulator.paths import SOURCE_ROOT
+from conftest import REPO
 
-README = (SOURCE_ROOT / "README.md").read_text()
+README = (REPO / "README.md").read_text()
 
 
 def test_readme_opens_with_the_two_commands():
     block = re.search(r"```bash\n(.*?)```", README, re.S).group(1).strip().splitlines()
     assert len(block) == 2
     assert "uw-manipulator paper" in block[0] and "pytest" in block[1]
-    ci = (SOURCE_ROOT / ".ci" / "run").read_text()
+    ci = (REPO / ".ci" / "run").read_text()
     assert block[1] in ci, "CI must run the README's test command"
 
 

@@ -98,7 +98,9 @@ class SchemaNode(Node):
             else:
                 self.declare_parameter(name, _to_ros(p, values[name]), _descriptor(p),
                                        ignore_override=True)
-        unknown = sorted(set(overrides) - set(self._schema) - {"use_sim_time"})
+        # Names another node declares usually come from a shared '/**' section: not typos.
+        known_anywhere = {p.name for ps in config.SCHEMAS.values() for p in ps}
+        unknown = sorted(set(overrides) - known_anywhere - {"use_sim_time"})
         if unknown:
             self.get_logger().warning(f"ignoring parameters this node does not have: "
                                       f"{', '.join(unknown)}")
