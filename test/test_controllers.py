@@ -102,3 +102,12 @@ def test_ctpd_in_air_shows_the_water_effect():
     wet = rms_late(buoyancy=False)
     assert np.all(dry < 1e-3)           # exact model: converged
     assert np.all(wet > 10 * dry)
+
+
+def test_warm_up_leaves_controller_reset():
+    c = FSMC(dt=1e-3)
+    args = (np.zeros(2), np.zeros(2), np.array([1.0, 2.0]), np.zeros(2), np.zeros(2))
+    first = c.compute(*args).copy()
+    c.reset()
+    c.warm_up()
+    np.testing.assert_array_equal(c.compute(*args), first)

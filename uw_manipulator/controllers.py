@@ -101,6 +101,13 @@ class Controller:
         """Forget ∫e and the previous s (start of a new run)."""
         self.mem[:] = 0.0
 
+    def warm_up(self):
+        """Compile the kernels now (seconds on a fresh install) instead of at the first sample;
+        leaves the controller reset."""
+        z = np.zeros(2)
+        self.compute(z, z, z, z, z)
+        self.reset()
+
     def compute(self, q, dq, qd, dqd, ddqd) -> np.ndarray:
         """One control update at the current sample; returns τ (N·m), a length-2 view.
 

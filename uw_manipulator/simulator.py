@@ -77,6 +77,10 @@ class PlantStepper:
     def t(self) -> float:
         return ns_to_s(self.t_ns)
 
+    def warm_up(self) -> None:
+        """Compile the integrator now, on a throwaway copy of the state."""
+        PlantStepper(self.model, self.dt, self.substeps, self.x).step((0.0, 0.0))
+
     def step(self, tau) -> None:
         """Integrate from t_k to t_{k+1} under the constant torque ``tau`` (N·m)."""
         K.integrate(self.model.P, self.model.D, self.x, float(tau[0]), float(tau[1]),

@@ -39,6 +39,8 @@ class ControllerNode(SchemaNode):
             self.controller = config.build_controller(kind, self.values)
         except ValueError as exc:
             raise StartupError(str(exc)) from None
+        # Before ~/ready is announced, so a lockstep plant never waits on a compiler.
+        self.controller.warm_up()
         self.states: OrderedDict[int, tuple] = OrderedDict()
         self.refs: OrderedDict[int, tuple] = OrderedDict()
         self.last_ns = -1

@@ -53,6 +53,9 @@ class PlantNode(SchemaNode):
         self.n_steps = steps_for(v["duration"], self.stepper.dt) if v["duration"] > 0 else None
         self.lockstep = v["mode"] == "lockstep"
         self.tau = np.zeros(2)          # torque held over the current step
+        # Compile every kernel the loop calls now, not during the first (timed) steps.
+        self.stepper.warm_up()
+        self.breakdown_terms(self.stepper.x)
         self.last_valid = np.zeros(2)
         self.rejected = 0
         self.fresh = False              # a valid command arrived since the last state
@@ -169,11 +172,15 @@ class PlantNode(SchemaNode):
             self.marker_pub.publish(self.markers(x, msg.header.stamp))
             self.next_marker_ns = t_ns + max(1, round(self.values["marker_period"] * 1e9))
 
-    def publish_breakdown(self, x):
+    def breakdown_terms(self, x):
+        """Drag, added-mass and net-weight torques at state ``x`` under the held torque."""
         q, dq = x[:2], x[2:]
         ddq = self.model.forward_dynamics(q, dq, self.tau, self.stepper.t)
-        rows = (self.model.drag(q, dq), self.model.added_mass_torque(q, dq, ddq),
+        return (self.model.drag(q, dq), self.model.added_mass_torque(q, dq, ddq),
                 self.model.gravity(q))
+
+    def publish_breakdown(self, x):
+        rows = self.breakdown_terms(x)
         self._breakdown.data = [float(v) for r in rows for v in r]
         self.breakdown_pub.publish(self._breakdown)
 
