@@ -141,17 +141,22 @@ def test_run_reports_failing_node(graph, tmp_path):
 
 
 def _graph_pids(marker: str) -> list[int]:
-    """Processes whose command line mentions ``marker`` (the run's log directory)."""
+    """Live processes of the graph run in ``marker`` (its log directory): the launcher puts it in
+    every node's environment as UW_GRAPH_RUN_DIR."""
     import os
+    tag = f"UW_GRAPH_RUN_DIR={os.path.realpath(marker)}".encode()
     pids = []
     for d in os.listdir("/proc"):
         if d.isdigit():
             try:
-                with open(f"/proc/{d}/cmdline", "rb") as fh:
-                    if marker.encode() in fh.read():
-                        pids.append(int(d))
+                with open(f"/proc/{d}/environ", "rb") as fh:
+                    env = fh.read().split(b"\0")
+                with open(f"/proc/{d}/stat") as fh:
+                    zombie = fh.read().rsplit(")", 1)[1].split()[0] == "Z"
             except OSError:
-                pass
+                continue
+            if tag in env and not zombie:
+                pids.append(int(d))
     return pids
 
 
@@ -177,8 +182,7 @@ def _start_run(graph, tmp_path):
 
 def test_sigterm_stops_run_and_its_graph(graph, tmp_path):
     p, marker = _start_run(graph, tmp_path)
-    # the plant names its overrides file in logs/ (the CLI names logs/ too)
-    assert len([q for q in _graph_pids(marker) if q != p.pid]) == 1
+    assert len(_graph_pids(marker)) == 3          # plant, trajectory, controller
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err

@@ -169,7 +169,9 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     files = []
     for f in params:
         files += ["--params-file", str(f)]
-    graph = Graph(Path(run_dir), node_env(domain_id))
+    env = node_env(domain_id)
+    env["UW_GRAPH_RUN_DIR"] = str(Path(run_dir).resolve())   # lets tools find the graph's nodes
+    graph = Graph(Path(run_dir), env)
     t0 = time.monotonic()
     # Per-run plant settings go in a node-specific overlay file: `-p` values count as '/**'
     # and would lose against the 'plant:' section of the parameter files.

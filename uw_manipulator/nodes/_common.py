@@ -216,6 +216,10 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             except Exception as exc:  # a failing clean-up must not hide the exit status
                 print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
-            node.destroy_node()
+            # After SIGINT/SIGTERM the context is already shut down and the executor may still
+            # hold the node's handles; destroy_node would then wait for them forever (a busy
+            # loop in rclpy).  The process is ending anyway, so leave the node to the exit.
+            if rclpy.ok():
+                node.destroy_node()
         rclpy.try_shutdown()
     return code
