@@ -190,7 +190,7 @@ def cmd_paper(args) -> int:
         res = run_graph(kind, files, logs_dir / name, duration=args.duration,
                         bag=bags_dir / name, domain_id=args.domain_id, progress=prog)
         if res.code == 130:
-            prog.done("interrupted")
+            prog.done(res.message)
             return 130
         if res.code != 0:
             prog.done("failed")

@@ -109,18 +109,22 @@ class Graph:
         return None
 
     def stop(self, timeout: float = 15.0) -> dict[str, int]:
-        """SIGINT to the group, then SIGKILL to what is left after ``timeout``; exit codes."""
+        """SIGINT to the group, then SIGKILL to what is left after ``timeout`` (or at once on a
+        second Ctrl-C); exit codes."""
         if self.pgid is not None and any(p.popen.poll() is None for p in self.procs):
             try:
                 os.killpg(self.pgid, signal.SIGINT)
             except ProcessLookupError:
                 pass
         end = time.monotonic() + timeout
-        for p in self.procs:
-            try:
-                p.popen.wait(max(0.1, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+        try:
+            for p in self.procs:
+                try:
+                    p.popen.wait(max(0.1, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        except KeyboardInterrupt:
+            pass  # asked again: stop waiting, kill below
         if any(p.popen.poll() is None for p in self.procs):
             try:
                 os.killpg(self.pgid, signal.SIGKILL)
@@ -222,14 +226,17 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     except KeyboardInterrupt:
         message = "interrupted"
     codes = graph.stop(stop_timeout)
-    if not message:
-        bad = {n: c for n, c in codes.items() if c != 0}
+    bad = {n: c for n, c in codes.items() if c != 0}
+    if message == "interrupted" and bad:
+        message += "; did not stop cleanly: " + ", ".join(f"{n} (exit {c})"
+                                                          for n, c in bad.items())
+    elif not message:
         if bad:
             name = next(iter(bad))
             proc = next(p for p in graph.procs if p.name == name)
             message = (f"{name} exited with {bad[name]} while stopping\n--- last lines of "
                        f"{proc.log} ---\n{proc.tail()}")
-    code = 0 if not message else (130 if message == "interrupted" else 1)
+    code = 0 if not message else (130 if message.startswith("interrupted") else 1)
     return RunOutcome(code, codes, message, Path(run_dir), bag, time.monotonic() - t0)
 
 

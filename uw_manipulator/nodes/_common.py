@@ -11,7 +11,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -188,10 +188,13 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     """
     rclpy.init(args=args)
     node = None
+    executor = None
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
     except StartupError as exc:
         name = name or getattr(factory, "NODE_NAME", "node")
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
@@ -210,16 +213,16 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             traceback.print_exc()
             code = 1
     finally:
+        if executor is not None:
+            # Drops the executor's suspended wait, which still holds the node's handles after a
+            # signal; without this, destroy_node busy-waits forever for them to be released.
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             try:
                 node.on_shutdown()
             except Exception as exc:  # a failing clean-up must not hide the exit status
                 print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
-            # After SIGINT/SIGTERM the context is already shut down and the executor may still
-            # hold the node's handles; destroy_node would then wait for them forever (a busy
-            # loop in rclpy).  The process is ending anyway, so leave the node to the exit.
-            if rclpy.ok():
-                node.destroy_node()
+            node.destroy_node()
         rclpy.try_shutdown()
     return code
