@@ -93,9 +93,15 @@ class Controller:
             slot = self._GAIN_SLOTS[key]
             self.G[slot:slot + 2] = _pair(key, value, allow_zero=key in _MAY_BE_ZERO)
 
+    #: The gains this controller uses (the others stay unused in the gain vector).
+    GAIN_NAMES = ("kp", "ki", "kd", "epsilon")
+
     def gains(self) -> dict:
-        """Current gains as per-joint lists."""
-        return {k: self.G[s:s + 2].tolist() for k, s in self._GAIN_SLOTS.items()}
+        """Current gains as per-joint lists (those this controller uses, and the limit)."""
+        out = {k: self.G[self._GAIN_SLOTS[k]:self._GAIN_SLOTS[k] + 2].tolist()
+               for k in self.GAIN_NAMES}
+        out["tau_max"] = self.G[K.G_TMAX:K.G_TMAX + 2].tolist()
+        return out
 
     def reset(self):
         """Forget ∫e and the previous s (start of a new run)."""
@@ -149,6 +155,7 @@ class BoundaryLayerSMC(SMC):
 
     name = "bsmc"
     mode = K.MODE_SAT
+    GAIN_NAMES = ("kp", "ki", "kd", "epsilon", "boundary_layer")
 
     def __init__(self, dt=1e-3, kp=(50.0, 50.0), ki=(20.0, 20.0), kd=(5.0, 5.0),
                  epsilon=(3500.0, 2500.0), boundary_layer=(200.0, 200.0), nominal=ArmParams(),
@@ -174,6 +181,7 @@ class FSMC(Controller):
 
     name = "fsmc"
     mode = K.MODE_FUZZY
+    GAIN_NAMES = ("kp", "ki", "kd", "epsilon", "s_scale", "sdot_scale")
 
     def __init__(self, dt=1e-3, kp=(50.0, 50.0), ki=(20.0, 20.0), kd=(5.0, 5.0),
                  epsilon=(1000.0, 750.0), s_scale=(30.0, 30.0), sdot_scale=(1e5, 1e5),
@@ -204,7 +212,8 @@ class ComputedTorquePD(Controller):
         self.set_gains(kp=kp, kd=kv)
 
     def gains(self) -> dict:
-        return {"kp": self.G[K.G_KP:K.G_KP + 2].tolist(), "kv": self.G[K.G_KD:K.G_KD + 2].tolist()}
+        return {"kp": self.G[K.G_KP:K.G_KP + 2].tolist(), "kv": self.G[K.G_KD:K.G_KD + 2].tolist(),
+                "tau_max": self.G[K.G_TMAX:K.G_TMAX + 2].tolist()}
 
     def set_gains(self, **gains):
         if "kv" in gains:

@@ -9,6 +9,7 @@ and ``uw-manipulator bag-repair`` restores summary and metadata.
 
 from __future__ import annotations
 
+import importlib
 import re
 import time
 
@@ -83,8 +84,6 @@ class RecorderNode(SchemaNode):
             self.subscribe(topic, types[0], qos_yaml(reliable, latched), qos)
 
     def subscribe(self, topic: str, msgtype: str, offered: str, qos: QoSProfile):
-        import importlib
-
         pkg, _, name = msgtype.partition("/msg/")
         try:
             cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
