@@ -75,11 +75,11 @@ class GraphHarness:
         self.procs.append(proc)
         return proc
 
-    def cli(self, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    def cli(self, *args: str, timeout: float = 300, cwd=None) -> subprocess.CompletedProcess:
         """``uw-manipulator ARGS`` in its own session, killed with its group on timeout."""
         p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", *args],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=self.env, start_new_session=True)
+                             env=self.env, start_new_session=True, cwd=cwd)
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:

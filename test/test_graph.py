@@ -41,10 +41,15 @@ def test_lockstep_equals_offline_bit_for_bit(graph, tmp_path, kind, files, durat
 
 
 @pytest.mark.parametrize("kind", ["smc", "fsmc", "bsmc", "ctpd"])
-def test_each_controller_swaps_in(graph, kind):
-    r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.3")
+def test_each_controller_swaps_in(graph, tmp_path, kind):
+    """Every run leaves a bag: by default under runs/ of the working directory."""
+    r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.3",
+                  cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "finished" in r.stdout
+    bags = list((tmp_path / "runs").glob(f"{kind}_*/metadata.yaml"))
+    assert len(bags) == 1
+    assert len(read_run(bags[0].parent).t) == 300
 
 
 @pytest.mark.parametrize("exe,arg,words", [
@@ -123,7 +128,8 @@ def test_signals_end_every_node_with_0(graph, tmp_path, sig):
 
 
 def test_realtime_mode_runs_and_reports(graph, tmp_path):
-    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--mode", "realtime",
+    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--no-bag", "--mode",
+                  "realtime",
                   "--duration", "2", "--log-dir", str(tmp_path / "logs"))
     assert r.returncode == 0, r.stdout + r.stderr
     log = (tmp_path / "logs" / "plant.log").read_text()
@@ -134,7 +140,8 @@ def test_realtime_mode_runs_and_reports(graph, tmp_path):
 def test_run_reports_failing_node(graph, tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("fsmc_controller:\n  ros__parameters:\n    kd: [0.0, 5.0]\n")
-    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--params", str(bad),
+    r = graph.cli("run", "--controller", "fsmc", "--no-bag", "--params", PAPER, "--params",
+                  str(bad),
                   "--duration", "1")
     assert r.returncode == 1
     assert "fsmc_controller failed (exit 1)" in r.stderr and "'kd' = [0.0, 5.0]" in r.stderr
@@ -165,7 +172,8 @@ def _start_run(graph, tmp_path):
     import sys
     logs = tmp_path / "logs"
     p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
-                          "smc", "--params", PAPER, "--duration", "0", "--log-dir", str(logs)],
+                          "smc", "--no-bag", "--params", PAPER, "--duration", "0", "--log-dir",
+                          str(logs)],
                          env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     from graphutil import Proc

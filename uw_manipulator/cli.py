@@ -99,11 +99,16 @@ def cmd_run(args) -> int:
     files = _params_files(args.params)
     plant_p = config.node_params(config.load_yaml(files), "plant")
     duration = args.duration if args.duration is not None else plant_p["duration"]
-    run_dir = Path(args.log_dir or (Path(args.bag).parent / (Path(args.bag).name + ".logs")
-                                    if args.bag else tempfile.mkdtemp(prefix="uw-run-")))
-    bag = Path(args.bag) if args.bag else None
-    if bag is not None and bag.exists():
-        raise CliError(f"bag {bag} exists already; choose a new --bag directory")
+    if args.no_bag and args.bag:
+        raise CliError("--bag and --no-bag exclude each other")
+    bag = None
+    if not args.no_bag:
+        bag = Path(args.bag or Path("runs") / time.strftime(f"{args.controller}_%Y%m%d_%H%M%S"))
+        if bag.exists():
+            raise CliError(f"bag {bag} exists already; choose a new --bag directory")
+        bag.parent.mkdir(parents=True, exist_ok=True)
+    run_dir = Path(args.log_dir or (bag.parent / (bag.name + ".logs") if bag is not None
+                                    else tempfile.mkdtemp(prefix="uw-run-")))
     prog = Progress(f"{args.controller} {args.mode or plant_p['mode']}", duration or None)
     out = run_graph(args.controller, files, run_dir, mode=args.mode, duration=args.duration,
                     bag=bag, domain_id=args.domain_id, progress=prog)
@@ -227,7 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--controller", required=True, choices=("smc", "fsmc", "bsmc", "ctpd"))
     sp.add_argument("--params", action="append", metavar="FILE",
                     help="ROS parameter YAML for every node, repeatable (default: paper.yaml)")
-    sp.add_argument("--bag", metavar="DIR", help="record every topic to this new bag directory")
+    sp.add_argument("--bag", metavar="DIR", help="the new bag directory every topic is recorded "
+                                                 "to (default: runs/<controller>_<date>_<time>)")
+    sp.add_argument("--no-bag", action="store_true", help="do not start the recorder")
     sp.add_argument("--mode", choices=("lockstep", "realtime"), help="plant mode (default: "
                                                                      "from the parameters)")
     sp.add_argument("--duration", type=float, help="simulated time, s (default: parameters)")
