@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import faulthandler
 import sys
 import time
 import traceback
@@ -11,7 +12,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -188,13 +189,10 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     """
     rclpy.init(args=args)
     node = None
-    executor = None
     code = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        rclpy.spin(node)
     except StartupError as exc:
         name = name or getattr(factory, "NODE_NAME", "node")
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
@@ -213,16 +211,17 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             traceback.print_exc()
             code = 1
     finally:
-        if executor is not None:
-            # Drops the executor's suspended wait, which still holds the node's handles after a
-            # signal; without this, destroy_node busy-waits forever for them to be released.
-            executor.shutdown(timeout_sec=0)
         if node is not None:
             try:
                 node.on_shutdown()
             except Exception as exc:  # a failing clean-up must not hide the exit status
                 print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
+            if not rclpy.ok():
+                # Ended by SIGINT/SIGTERM.  Rarely, rclpy's teardown then busy-waits in
+                # destroy_node for handles the interrupted executor still holds, with the GIL
+                # held; this C-level timer turns such a hang into exit 1 with a traceback.
+                faulthandler.dump_traceback_later(10.0, exit=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
