@@ -291,6 +291,8 @@ def main(argv=None) -> int:
     # background jobs); `node` leaves signals to rclpy.
     if args.command != "node":
         signal.signal(signal.SIGTERM, _raise_interrupt)
+        # Also when started as a background job, which inherits SIGINT ignored.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
     except (CliError, ParameterError, ValueError, FileNotFoundError, BagError) as exc:
