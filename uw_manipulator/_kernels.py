@@ -317,18 +317,6 @@ def fuzzy_eval(U, MS, MD, MO, table, x, y):
 
 
 @njit(cache=True)
-def centroid(xs, mf):
-    """Centroid of a piecewise-linear membership function sampled at ``xs`` (sorted)."""
-    num = 0.0
-    den = 0.0
-    for i in range(1, xs.shape[0]):
-        a, b = _centroid_piece(xs[i - 1], xs[i], mf[i - 1], mf[i])
-        num += a
-        den += b
-    return num / max(den, np.finfo(np.float64).eps)
-
-
-@njit(cache=True)
 def surface_eval(grid, S, x, y):
     """Bilinear interpolation of a precomputed fuzzy control surface ``S`` on ``grid``²."""
     n = grid.shape[0]

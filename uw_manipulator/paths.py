@@ -1,4 +1,4 @@
-"""Where the package's installed data (config presets, package.xml, executables) lives."""
+"""Where the package's installed data (config presets, package.xml) lives."""
 
 from __future__ import annotations
 
@@ -30,14 +30,3 @@ def config_file(name: str) -> Path:
             return cand
     raise FileNotFoundError(f"parameter file {name!r} not found (looked in the current directory "
                             "and the package's config/)")
-
-
-def executable(exe: str) -> Path | None:
-    """``lib/uw_manipulator/<exe>`` of an installed prefix, if any."""
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    for p in prefixes:
-        cand = Path(p) / "lib" / PACKAGE / exe
-        if cand.exists():
-            return cand
-    return None
