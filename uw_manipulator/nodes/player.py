@@ -10,6 +10,7 @@ import importlib
 import time
 
 import yaml
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
@@ -122,6 +123,10 @@ class PlayerNode(SchemaNode):
         if self.values["loop"]:
             self.start_pass()
             return
+        # Reliable samples may still be in flight: let subscribers acknowledge them before the
+        # publishers go away (at most 5 s each), or the last messages are lost.
+        for pub in self.pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=5))
         raise NodeFinished(0, f"played {self.published} messages from {self.file}")
 
 
