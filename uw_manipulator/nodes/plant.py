@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -25,6 +26,7 @@ from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOIN
 from uw_manipulator.simulator import PlantStepper, steps_for
 
 BREAKDOWN_ROWS = ("drag", "added_mass", "net_weight")
+LATENCY_WINDOW = 100000
 #: Grace period after the graph looks complete (the ready flags make it safe; this only covers
 #: nodes that publish none, as in a hand-made graph).
 SETTLE_S = 0.2
@@ -60,7 +62,8 @@ class PlantNode(SchemaNode):
         self.rejected = 0
         self.fresh = False              # a valid command arrived since the last state
         self.stale_steps = 0
-        self.latencies: list[float] = []
+        # Command latencies (s) of the last LATENCY_WINDOW steps: bounded for long runs.
+        self.latencies: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self.t_sent = 0.0
         self.waiting = False
         self.started = False
@@ -240,7 +243,7 @@ class PlantNode(SchemaNode):
 
     # -- reporting --------------------------------------------------------------------------
     def stats(self) -> dict:
-        lat = np.array(self.latencies[-100000:]) * 1e3
+        lat = np.array(self.latencies) * 1e3
         wall = time.monotonic() - self.t_start_wall
         return {"mode": self.values["mode"], "steps": self.stepper.k,
                 "sim_time_s": round(self.stepper.t, 9), "wall_time_s": round(wall, 3),
