@@ -1,5 +1,6 @@
 """Shared fixtures: random states and the paper's arm."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,9 @@ import pytest
 from uw_manipulator.model import ArmModel
 from uw_manipulator.params import ArmParams
 
+
+# DDS participants this test process creates itself stay on this machine, like the nodes'.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 #: The repository checkout (tests run against the installed package, which lives elsewhere).
 REPO = Path(__file__).resolve().parent.parent

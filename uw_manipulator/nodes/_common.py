@@ -12,13 +12,14 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 
 from uw_manipulator import config
+from uw_manipulator.nodes import _spin
 
 JOINT_NAMES = ("joint1", "joint2")
 CMD_TOPIC = "/effort_controller/commands"
@@ -185,14 +186,17 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     """The Jazzy init / spin / shutdown idiom, with exit codes.
 
     0 after SIGINT/SIGTERM or a normal finish, 1 for a start-up error or a :class:`NodeFinished`
-    with code 1.  Errors print one line on stderr.
+    with code 1.  Errors print one line on stderr.  Signals are taken by
+    :class:`~uw_manipulator.nodes._spin.SignalStop`, so the node is always torn down by this
+    thread alone, after the callback it was in has finished.
     """
-    rclpy.init(args=args)
+    stop = _spin.SignalStop()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        _spin.spin(node, stop)
     except StartupError as exc:
         name = name or getattr(factory, "NODE_NAME", "node")
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
@@ -202,14 +206,11 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         if str(fin):
             stream = sys.stderr if code else sys.stdout
             print(f"[{node.get_name() if node else 'node'}] {fin}", file=stream, flush=True)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:           # a signal while the node was being built
         code = 0
     except Exception:
-        # A callback that was running when SIGINT/SIGTERM shut the context down fails on its
-        # next publish: that is part of a clean stop.  Anything else is a crash.
-        if rclpy.ok():
-            traceback.print_exc()
-            code = 1
+        traceback.print_exc()
+        code = 1
     finally:
         if node is not None:
             try:
@@ -217,10 +218,9 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             except Exception as exc:  # a failing clean-up must not hide the exit status
                 print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
-            if not rclpy.ok():
-                # Ended by SIGINT/SIGTERM.  Rarely, rclpy's teardown then busy-waits in
-                # destroy_node for handles the interrupted executor still holds, with the GIL
-                # held; this C-level timer turns such a hang into exit 1 with a traceback.
+            if stop.requested:
+                # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1)
+                # rather than hang the graph's stop.
                 faulthandler.dump_traceback_later(10.0, exit=True)
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,0 +1,122 @@
+"""WaitLoop, the lean executor every node spins with: same callbacks as rclpy's executor."""
+
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rcl_interfaces.srv import SetParameters
+from std_msgs.msg import Int32
+
+from graphutil import next_domain
+from uw_manipulator.nodes._spin import WaitLoop
+
+
+@pytest.fixture
+def ctx():
+    c = Context()
+    rclpy.init(context=c, domain_id=next_domain())
+    try:
+        yield c
+    finally:
+        rclpy.try_shutdown(context=c)
+
+
+def spin_until(loop: WaitLoop, cond, timeout=10.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        loop.spin_once(20_000_000)
+    return cond()
+
+
+def test_subscription_gets_every_message_in_order(ctx):
+    node = rclpy.create_node("spin_sub", context=ctx)
+    got, raw = [], []
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(Int32, "/n", lambda m: got.append(m.data), qos)
+    node.create_subscription(Int32, "/n", raw.append, qos, raw=True)
+    pub = node.create_publisher(Int32, "/n", qos)
+    loop = WaitLoop(node)
+    for k in range(50):
+        pub.publish(Int32(data=k))
+    assert spin_until(loop, lambda: len(got) == 50 and len(raw) == 50)
+    assert got == list(range(50))
+    assert all(isinstance(b, bytes) for b in raw)
+    loop.destroy()
+    node.destroy_node()
+
+
+def test_timers_fire_and_a_timer_destroyed_in_a_callback_stops(ctx):
+    node = rclpy.create_node("spin_timer", context=ctx)
+    ticks = {"a": 0, "b": 0}
+
+    def on_a():
+        ticks["a"] += 1
+        if ticks["a"] == 3:
+            node.destroy_timer(ta)
+
+    def on_b():
+        ticks["b"] += 1
+    ta = node.create_timer(0.01, on_a)
+    node.create_timer(0.01, on_b)
+    loop = WaitLoop(node)
+    assert spin_until(loop, lambda: ticks["b"] >= 10)
+    assert ticks["a"] == 3
+    loop.destroy()
+    node.destroy_node()
+
+
+def test_parameter_service_answers_a_client(ctx):
+    """Services are served (on the loop's slower 'cold' cadence) like under rclpy.spin."""
+    node = rclpy.create_node("spin_srv", context=ctx)
+    node.declare_parameter("gain", 1.0)
+    client_node = rclpy.create_node("spin_client", context=ctx)
+    cli = client_node.create_client(SetParameters, "/spin_srv/set_parameters")
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(client_node)
+    loop = WaitLoop(node)
+    assert spin_until(loop, lambda: (ex.spin_once(0.01), cli.service_is_ready())[1])
+    fut = cli.call_async(SetParameters.Request(
+        parameters=[Parameter("gain", value=2.5).to_parameter_msg()]))
+    assert spin_until(loop, lambda: (ex.spin_once(0.01), fut.done())[1])
+    assert fut.result().results[0].successful
+    assert node.get_parameter("gain").value == 2.5
+    ex.shutdown()
+    loop.destroy()
+    client_node.destroy_node()
+    node.destroy_node()
+
+
+def test_qos_event_handlers_run(ctx):
+    """An incompatible-QoS event reaches the subscription's event callback."""
+    node = rclpy.create_node("spin_events", context=ctx)
+    events = []
+    cbs = SubscriptionEventCallbacks(incompatible_qos=events.append)
+    node.create_subscription(Int32, "/q", lambda m: None,
+                             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+                             event_callbacks=cbs)
+    node.create_publisher(Int32, "/q", QoSProfile(depth=1,
+                                                  reliability=ReliabilityPolicy.BEST_EFFORT))
+    loop = WaitLoop(node)
+    assert spin_until(loop, lambda: bool(events))
+    assert events[0].total_count >= 1
+    loop.destroy()
+    node.destroy_node()
+
+
+def test_shutdown_ends_spin(ctx):
+    node = rclpy.create_node("spin_stop", context=ctx)
+    node.create_timer(0.01, lambda: rclpy.shutdown(context=ctx))
+    loop = WaitLoop(node)
+    t0 = time.monotonic()
+    loop.spin()
+    assert time.monotonic() - t0 < 5.0
+    assert not ctx.ok()
+    loop.destroy()
+    node.destroy_node()

@@ -1,0 +1,286 @@
+"""A lean single-node executor: one rcl wait set, callbacks called directly.
+
+rclpy's ``SingleThreadedExecutor`` rebuilds its wait set in Python, through generators, context
+managers and task objects, for every callback it runs.  On this project's 2-core machine that
+costs a few hundred µs per message, more than the DDS hop itself, and in lockstep every step
+crosses three processes, so the executor set the real-time factor.  :class:`WaitLoop` keeps the
+same semantics for what our nodes use (subscriptions, timers, services, guard conditions,
+waitables such as QoS event handlers; one take per ready entity per wait, timers first) and
+never holds an entity's handle while a user callback runs.
+
+:class:`SignalStop` replaces rclpy's signal handling.  rclpy's handler thread triggers the
+executors' guard conditions and *then* shuts every context down, so the main thread, woken by
+the first step, tears the node down while the other thread is still inside ``rcl_shutdown``:
+that race made nodes stopped by SIGINT/SIGTERM crash (SIGSEGV) or spin forever in
+``destroy_node`` now and then.  Here a watcher thread only records the signal and wakes the loop;
+the main thread alone finishes the callback it is in, destroys the node and shuts rclpy down.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+from rclpy.exceptions import InvalidHandle
+from rclpy.guard_condition import GuardCondition
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
+
+#: Upper bound on one wait (ns): the loop re-checks the context at least this often.
+WAIT_NS = 200_000_000
+#: Services and QoS events are waited on at least this often (ns).
+COLD_PERIOD_NS = 10_000_000
+
+
+def _drive(coro) -> None:
+    """Run an ``async def`` callback that never awaits anything pending (rclpy's own are so)."""
+    try:
+        coro.send(None)
+    except StopIteration:
+        pass
+    else:
+        coro.close()
+        raise RuntimeError("a callback awaited a future; WaitLoop runs synchronous callbacks")
+
+
+class SignalStop:
+    """SIGINT and SIGTERM, seen by a watcher thread through Python's signal wake-up fd.
+
+    Create it in the main thread before ``rclpy.init`` (with ``SignalHandlerOptions.NO``).
+    Whichever thread the kernel delivers a signal to, Python's C-level handler writes its number
+    to the wake-up pipe; the watcher thread reads it, records it and wakes the loop, whose
+    :meth:`WaitLoop.spin` then returns.  Before the loop spins (the node is still being built)
+    the Python-level handler raises KeyboardInterrupt in the main thread instead.  Signals after
+    the first change nothing: the stop is already under way, and a sender who insists can
+    SIGKILL.  An inherited SIG_IGN (a background job) is overridden, as rclpy does.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._lock = threading.Lock()
+        self._loop: WaitLoop | None = None
+        self._building = True
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        self._r = r
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        for s in self.SIGNALS:
+            signal.signal(s, self._handler)
+        threading.Thread(target=self._watch, name="uw-signals", daemon=True).start()
+
+    @property
+    def requested(self) -> bool:
+        """True once SIGINT or SIGTERM has arrived."""
+        return self.signum is not None
+
+    def _handler(self, signum, frame):
+        # Runs in the main thread between two bytecodes; never takes the lock (the main
+        # thread may hold it).
+        if self.signum is None:
+            self.signum = signum
+        if self._building:
+            raise KeyboardInterrupt
+
+    def _watch(self) -> None:
+        while True:
+            data = os.read(self._r, 64)
+            hit = [b for b in data if b in self.SIGNALS]
+            if not hit:
+                continue
+            with self._lock:
+                if self.signum is None:
+                    self.signum = hit[0]
+                loop = self._loop
+            if loop is not None:
+                loop.wake()
+
+    def attach(self, loop: "WaitLoop") -> bool:
+        """Let a signal wake ``loop``; False if one has arrived already."""
+        with self._lock:
+            self._building = False
+            if self.signum is not None:
+                return False
+            self._loop = loop
+            return True
+
+    def detach(self) -> None:
+        with self._lock:
+            self._loop = None
+
+
+class WaitLoop:
+    """Spin one node until its context shuts down or a :class:`SignalStop` fires.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node; entities it creates or destroys inside callbacks are picked up on the next
+        wait.
+    stop : SignalStop, optional
+        Ends :meth:`spin` on SIGINT/SIGTERM.
+    """
+
+    def __init__(self, node, stop: SignalStop | None = None):
+        self.node = node
+        self.context = node.context
+        self.stop = stop
+        self._wake = GuardCondition(None, None, context=self.context)
+        # A shutdown from elsewhere (rclpy.shutdown, rclpy's own signal handler) wakes the wait.
+        self.context.on_shutdown(self.wake)
+        self._key = None
+        self._wait_set = None
+        self.cold_period_ns = COLD_PERIOD_NS
+        self._next_cold = 0
+
+    def _entities(self):
+        n = self.node
+        return (tuple(n.subscriptions), tuple(n.timers), tuple(n.services), tuple(n.guards),
+                tuple(n.waitables))
+
+    def _rebuild(self, ents) -> None:
+        subs, timers, services, guards, waitables = ents
+        n_events = n_subs = n_timers = n_services = n_guards = n_clients = 0
+        for w in waitables:
+            c = w.get_num_entities()
+            n_subs += c.num_subscriptions
+            n_guards += c.num_guard_conditions
+            n_timers += c.num_timers
+            n_clients += c.num_clients
+            n_services += c.num_services
+            n_events += c.num_events
+        self._wait_set = _rclpy.WaitSet(len(subs) + n_subs, len(guards) + 1 + n_guards,
+                                        len(timers) + n_timers, n_clients,
+                                        len(services) + n_services, n_events,
+                                        self.context.handle)
+        self._subs = {s.handle.pointer: s for s in subs}
+        self._timers = {t.handle.pointer: t for t in timers}
+        self._services = {s.handle.pointer: s for s in services}
+        self._guards = {g.handle.pointer: g for g in guards}
+        self._key = ents
+
+    def spin_once(self, timeout_ns: int = WAIT_NS) -> None:
+        """Wait for work up to ``timeout_ns`` and run every ready callback once.
+
+        Subscriptions, timers and the signal guard are in every wait.  Services, guard
+        conditions and waitables (QoS event handlers: two per publisher and subscription, each
+        costing about a µs of Python per wait) join only every :attr:`cold_period_ns`, which
+        bounds a parameter service's response time.
+        """
+        ents = self._entities()
+        if ents != self._key:
+            self._rebuild(ents)
+        subs, timers, services, guards, waitables = ents
+        now = time.monotonic_ns()
+        cold = now >= self._next_cold
+        if cold:
+            self._next_cold = now + self.cold_period_ns
+        else:
+            timeout_ns = min(timeout_ns, max(0, self._next_cold - now))
+        ws = self._wait_set
+        ws.clear_entities()
+        try:
+            for s in subs:
+                ws.add_subscription(s.handle)
+            for t in timers:
+                ws.add_timer(t.handle)
+            ws.add_guard_condition(self._wake.handle)
+            if cold:
+                for s in services:
+                    ws.add_service(s.handle)
+                for g in guards:
+                    ws.add_guard_condition(g.handle)
+                for w in waitables:
+                    w.add_to_wait_set(ws)
+        except InvalidHandle:
+            self._key = None            # destroyed since the last wait: rebuild next time
+            return
+        ws.wait(timeout_ns)
+        if not self.context.ok():
+            return
+        ready_w = [w for w in waitables if w.is_ready(ws)] if cold else ()
+        ready_t = ws.get_ready_entities("timer")
+        ready_s = ws.get_ready_entities("subscription")
+        ready_v = ws.get_ready_entities("service") if cold else ()
+        ready_g = ws.get_ready_entities("guard_condition") if cold else ()
+        for w in ready_w:
+            data = w.take_data()
+            _drive(w.execute(data))
+        for ptr in ready_t:
+            tmr = self._timers.get(ptr)
+            if tmr is None:
+                continue
+            try:
+                if not tmr.handle.is_timer_ready():
+                    continue           # cancelled meanwhile (rcl reports it ready anyway)
+                tmr.handle.call_timer()
+            except InvalidHandle:
+                continue               # destroyed by an earlier callback of this round
+            tmr.callback()
+        for ptr in ready_s:
+            sub = self._subs.get(ptr)
+            if sub is None:
+                continue
+            try:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except InvalidHandle:
+                continue
+            if taken is not None:
+                if sub._callback_type is Subscription.CallbackType.MessageOnly:
+                    sub.callback(taken[0])
+                else:
+                    sub.callback(*taken)
+        for ptr in ready_v:
+            srv = self._services.get(ptr)
+            if srv is None:
+                continue
+            try:
+                request, header = srv.handle.service_take_request(srv.srv_type.Request)
+            except InvalidHandle:
+                continue
+            if header is not None:
+                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
+        for ptr in ready_g:
+            gc = self._guards.get(ptr)
+            if gc is not None and gc.callback is not None:
+                gc.callback()
+
+    def wake(self) -> None:
+        """End the current wait early (safe from any thread)."""
+        try:
+            self._wake.trigger()
+        except InvalidHandle:
+            pass
+
+    def spin(self) -> None:
+        """Run callbacks until a stop signal or the end of the context."""
+        if self.stop is not None and not self.stop.attach(self):
+            return
+        try:
+            while self.context.ok() and not (self.stop is not None and self.stop.requested):
+                self.spin_once()
+        finally:
+            if self.stop is not None:
+                self.stop.detach()
+
+    def destroy(self) -> None:
+        """Release the wait set and the wake-up guard condition (before the node goes)."""
+        self._wait_set = None
+        self._key = None
+        try:
+            self._wake.destroy()
+        except InvalidHandle:
+            pass
+
+
+def spin(node, stop: SignalStop | None = None) -> None:
+    """``rclpy.spin`` for one node through :class:`WaitLoop`."""
+    loop = WaitLoop(node, stop)
+    try:
+        loop.spin()
+    finally:
+        loop.destroy()
+
