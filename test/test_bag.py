@@ -13,6 +13,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
+from uw_manipulator import config
 from uw_manipulator.bag import (BagWriter, decode_messages, has_summary, iter_messages,
                                 message_definition, read_run, repair)
 from uw_manipulator.launcher import graph_topics
@@ -23,6 +24,12 @@ PAPER = str(REPO / "config" / "paper.yaml")
 LOCKSTEP_TOPICS = ["/clock", "/joint_states", "/reference_trajectory",
                    "/effort_controller/commands", "/fsmc_controller/internals",
                    "/plant/torque_breakdown"]
+#: The trajectory publishes this many references ahead, so a run of N steps has N + L of them.
+LOOKAHEAD = config.schema("trajectory")["lookahead"].default
+
+
+def expected_count(topic: str, steps: int) -> int:
+    return steps + LOOKAHEAD if topic == "/reference_trajectory" else steps
 
 
 def rosbags_read(bag):
@@ -82,14 +89,14 @@ def test_lockstep_bag_counts_equal_steps(recorded):
     counts = {t["topic_metadata"]["name"]: t["message_count"]
               for t in meta["topics_with_message_count"]}
     for topic in LOCKSTEP_TOPICS:
-        assert counts[topic] == 500, (topic, counts)
+        assert counts[topic] == expected_count(topic, 500), (topic, counts)
     assert has_summary(recorded)
 
 
 def test_rosbags_yields_every_message_with_published_values(recorded):
     got = rosbags_read(recorded)
     for topic in LOCKSTEP_TOPICS:
-        assert len(got[topic]) == 500, topic
+        assert len(got[topic]) == expected_count(topic, 500), topic
     run = read_run(recorded)
     pos = np.array([m.position for _, m in got["/joint_states"]])
     np.testing.assert_array_equal(pos, run.q)
@@ -97,7 +104,7 @@ def test_rosbags_yields_every_message_with_published_values(recorded):
     np.testing.assert_array_equal(cmds[:-1], run.tau[:-1])
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
               for _, m in got["/reference_trajectory"]]
-    assert stamps == [k * 1_000_000 for k in range(500)]
+    assert stamps == [k * 1_000_000 for k in range(500 + LOOKAHEAD)]
     # log time is the sim time of reception: /clock messages are logged at their own value
     clock = got["/clock"]
     assert [t for t, _ in clock] == [m.clock.sec * 10**9 + m.clock.nanosec for _, m in clock]
@@ -196,7 +203,7 @@ def test_recorder_picks_up_topics_that_appear_late(graph, tmp_path):
         time.sleep(1.0)
         for k in range(50):
             msg = Clock()
-            msg.clock.nanosec = k * 1000
+            msg.clock.nanosec = k * 1_000_000      # the trajectory's dt apart
             pub.publish(msg)
             time.sleep(0.01)
         time.sleep(1.0)
@@ -206,4 +213,4 @@ def test_recorder_picks_up_topics_that_appear_late(graph, tmp_path):
     rec.signal(signal.SIGINT)
     assert rec.wait(30) == 0
     topics = [t for t, _, _, _ in iter_messages(bag)]
-    assert set(topics) == {"/reference_trajectory"} and len(topics) == 50
+    assert set(topics) == {"/reference_trajectory"} and len(topics) == 50 + LOOKAHEAD

@@ -200,6 +200,11 @@ PLANT = [
 ]
 
 TRAJECTORY = [
+    _DT,
+    Param("lookahead", 1, "also publish the references of this many following steps "
+          "(t_k + j·dt) on each /clock tick, so the controller has its reference before the "
+          "state arrives and the trajectory is off the lockstep critical path; 0: only t_k",
+          "", 0, 100),
     Param("preset", "section42", "section41 / section42 (the paper's), or sinusoid, constant, "
           "quintic built from the parameters below",
           choices=("section41", "section42", "sinusoid", "constant", "quintic")),

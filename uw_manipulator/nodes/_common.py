@@ -168,6 +168,27 @@ class SchemaNode(Node):
                 self.destroy_timer(timer)
         timer = self.wall_timer(0.02, check)
 
+    def take_over_sim_clock(self) -> None:
+        """Feed this node's ROS clock from /clock messages the node handles anyway.
+
+        rclpy's TimeSource subscribes to /clock for every node with ``use_sim_time``; for the
+        plant (which makes /clock) and the trajectory (which subscribes to it) that is a second
+        delivery of every tick, and deliveries are what a lockstep step costs.  The node then
+        calls :meth:`set_sim_time` for each tick.  ``use_sim_time`` keeps its meaning; switching
+        it on at runtime brings rclpy's subscription back.
+        """
+        ts = getattr(self, "_time_source", None)
+        sub = getattr(ts, "_clock_sub", None)
+        if sub is not None:
+            self.destroy_subscription(sub)
+            ts._clock_sub = None
+
+    def set_sim_time(self, clock_msg) -> None:
+        """Advance this node's ROS clock to a rosgraph_msgs/Clock (when use_sim_time is on)."""
+        ts = self._time_source
+        if ts.ros_time_is_active:
+            ts.clock_callback(clock_msg)
+
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
         return self.create_timer(period, callback, clock=self._steady)

@@ -83,6 +83,7 @@ class PlantNode(SchemaNode):
         for topic in self.pending_ready:
             self.create_subscription(Bool, topic, lambda m, t=topic: self.on_ready(t, m),
                                      LATCHED_QOS)
+        self.take_over_sim_clock()      # the plant makes /clock: no need to read it back
         self._clock_msg = Clock()
         self._state_msg = JointState()
         self._state_msg.name = list(JOINT_NAMES)
@@ -160,6 +161,7 @@ class PlantNode(SchemaNode):
         x = self.stepper.x
         set_stamp(self._clock_msg.clock, t_ns)
         self.clock_pub.publish(self._clock_msg)
+        self.set_sim_time(self._clock_msg)
         msg = self._state_msg
         set_stamp(msg.header.stamp, t_ns)
         msg.position = [float(x[0]), float(x[1])]
