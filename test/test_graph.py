@@ -208,28 +208,36 @@ def test_killed_run_leaves_no_graph_behind(graph, tmp_path):
     assert _graph_pids(marker) == []
 
 
-def test_plant_and_trajectory_clocks_follow_sim_time_without_reading_clock_twice():
-    """Both nodes drive their ROS clock from the /clock they make (plant) or already take
-    (trajectory): no rclpy TimeSource subscription, one /clock delivery per tick."""
+def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
+    """Plant, trajectory and controller drive their ROS clock from the /clock they make
+    (plant), already take (trajectory) or the stamps of the states (controller): no rclpy
+    TimeSource subscription, so each tick is delivered once, to the trajectory."""
     import rclpy
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
 
     from graphutil import next_domain
+    from uw_manipulator.nodes.controller import ControllerNode
     from uw_manipulator.nodes.plant import PlantNode
     from uw_manipulator.nodes.trajectory import TrajectoryNode
 
     rclpy.init(args=["--ros-args", "-p", "use_sim_time:=true"], domain_id=next_domain())
     try:
-        traj, plant = TrajectoryNode(), PlantNode()
-        clock_subs = [s for n in (traj, plant) for s in n.subscriptions if s.topic_name == "/clock"]
+        traj, plant, ctrl = TrajectoryNode(), PlantNode(), ControllerNode("smc")
+        nodes = (traj, plant, ctrl)
+        clock_subs = [s for n in nodes for s in n.subscriptions if s.topic_name == "/clock"]
         assert [s.callback for s in clock_subs] == [traj.on_clock]
         traj.on_clock(Clock(clock=Time(sec=3, nanosec=250)))
         assert traj.get_clock().now().nanoseconds == 3_000_000_250
         plant.stepper.step(np.zeros(2))
         plant.publish_state()
         assert plant.get_clock().now().nanoseconds == plant.stepper.t_ns == 1_000_000
-        traj.destroy_node()
-        plant.destroy_node()
+        state = JointState(name=["joint1", "joint2"], position=[0.0, 0.0], velocity=[0.0, 0.0])
+        state.header.stamp = Time(sec=7, nanosec=5)
+        ctrl.on_state(state)
+        assert ctrl.get_clock().now().nanoseconds == 7_000_000_005
+        for n in nodes:
+            n.destroy_node()
     finally:
         rclpy.try_shutdown()

@@ -16,6 +16,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
 
 from uw_manipulator import config
@@ -169,25 +170,29 @@ class SchemaNode(Node):
         timer = self.wall_timer(0.02, check)
 
     def take_over_sim_clock(self) -> None:
-        """Feed this node's ROS clock from /clock messages the node handles anyway.
+        """Feed this node's ROS clock from sim times the node handles anyway.
 
-        rclpy's TimeSource subscribes to /clock for every node with ``use_sim_time``; for the
-        plant (which makes /clock) and the trajectory (which subscribes to it) that is a second
-        delivery of every tick, and deliveries are what a lockstep step costs.  The node then
-        calls :meth:`set_sim_time` for each tick.  ``use_sim_time`` keeps its meaning; switching
-        it on at runtime brings rclpy's subscription back.
+        rclpy's TimeSource subscribes to /clock for every node with ``use_sim_time``.  For the
+        plant (which makes /clock), the trajectory (which subscribes to it) and a controller
+        (whose states carry the stamp of the tick they belong to) that is one more delivery and
+        one more wake-up per step, and deliveries are what a lockstep step costs.  The node then
+        calls :meth:`set_sim_time` with each tick's time.  ``use_sim_time`` keeps its meaning;
+        switching it on at runtime brings rclpy's subscription back.
         """
         ts = getattr(self, "_time_source", None)
         sub = getattr(ts, "_clock_sub", None)
         if sub is not None:
             self.destroy_subscription(sub)
             ts._clock_sub = None
+        self._sim_tick = ClockMsg()
 
-    def set_sim_time(self, clock_msg) -> None:
-        """Advance this node's ROS clock to a rosgraph_msgs/Clock (when use_sim_time is on)."""
+    def set_sim_time(self, stamp) -> None:
+        """Advance this node's ROS clock to ``stamp`` (builtin_interfaces/Time) when
+        use_sim_time is on."""
         ts = self._time_source
         if ts.ros_time_is_active:
-            ts.clock_callback(clock_msg)
+            self._sim_tick.clock = stamp
+            ts.clock_callback(self._sim_tick)
 
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""

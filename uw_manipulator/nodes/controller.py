@@ -51,6 +51,9 @@ class ControllerNode(SchemaNode):
                 self.create_subscription(JointTrajectory, REF_TOPIC, self.on_reference,
                                          DATA_QOS)]
         self.signal_ready_when_connected(subs, f"{STATE_TOPIC} and {REF_TOPIC}")
+        # A state is stamped with its clock tick: the node's sim clock follows the states, which
+        # spares a /clock wake-up on the lockstep critical path.
+        self.take_over_sim_clock()
         self.cmd = Float64MultiArray()
         self.internals = Float64MultiArray()
         self.internals.layout.dim = [
@@ -72,6 +75,7 @@ class ControllerNode(SchemaNode):
         if not (_finite(msg.position, len(msg.name)) and _finite(msg.velocity, len(msg.name))):
             return self.reject("joint state", f"{len(msg.position)} positions and "
                                               f"{len(msg.velocity)} velocities, need 2 finite each")
+        self.set_sim_time(msg.header.stamp)
         idx = [list(msg.name).index(n) for n in JOINT_NAMES]
         q = np.array([msg.position[i] for i in idx])
         dq = np.array([msg.velocity[i] for i in idx])

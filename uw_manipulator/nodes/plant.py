@@ -161,7 +161,7 @@ class PlantNode(SchemaNode):
         x = self.stepper.x
         set_stamp(self._clock_msg.clock, t_ns)
         self.clock_pub.publish(self._clock_msg)
-        self.set_sim_time(self._clock_msg)
+        self.set_sim_time(self._clock_msg.clock)
         msg = self._state_msg
         set_stamp(msg.header.stamp, t_ns)
         msg.position = [float(x[0]), float(x[1])]

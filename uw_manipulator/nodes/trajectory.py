@@ -44,7 +44,7 @@ class TrajectoryNode(SchemaNode):
                                f"lookahead {self.lookahead} step(s) of {self.values['dt']:g} s")
 
     def on_clock(self, msg: Clock):
-        self.set_sim_time(msg)
+        self.set_sim_time(msg.clock)
         t_ns = stamp_ns(msg.clock)
         while self.sent and self.sent[0] < t_ns:
             self.sent.popleft()
