@@ -7,6 +7,7 @@ it starts runs in its own ROS domain and process group and is ended by its id.
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -23,25 +24,57 @@ HERE = Path(__file__).resolve().parent
 DOMAIN = 60 + os.getpid() % 30
 
 
-def round_trip_us(n=3000) -> float:
+def round_trip_us(spinner: str, n=3000) -> tuple[float, float]:
+    """Mean round trip and the sender's CPU per round trip (µs), ``bench/pingpong.py``."""
     env = node_env(DOMAIN)
-    b = subprocess.Popen([sys.executable, str(HERE / "pingpong.py"), "b"], env=env,
+    script = str(HERE / "pingpong.py")
+    b = subprocess.Popen([sys.executable, script, "b", "0", spinner], env=env,
                          start_new_session=True)
     try:
-        out = subprocess.run([sys.executable, str(HERE / "pingpong.py"), "a", str(n)], env=env,
+        out = subprocess.run([sys.executable, script, "a", str(n), spinner], env=env,
                              capture_output=True, text=True, timeout=120)
-        return float(out.stdout.strip().splitlines()[-1])
+        wall, cpu = out.stdout.strip().splitlines()[-1].split()
+        return float(wall), float(cpu)
     finally:
         os.killpg(b.pid, signal.SIGINT)
         b.wait(20)
 
 
-def lockstep(kind: str, tmp: Path, duration=10.0) -> dict:
-    out = run_graph(kind, [str(config_file("paper.yaml"))], tmp / f"rtf_{kind}",
-                    duration=duration, domain_id=DOMAIN)
+UDP_ECHO = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+while True:
+    d, a = s.recvfrom(100)
+    s.sendto(d, a)
+"""
+
+
+def udp_round_trip_us(n=5000) -> float:
+    """Round trip of a 40-byte UDP datagram between two Python processes: the OS floor."""
+    echo = subprocess.Popen([sys.executable, "-c", UDP_ECHO], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        port = int(echo.stdout.readline())
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for k in range(n + 100):
+            if k == 100:
+                t0 = time.perf_counter()
+            s.sendto(b"x" * 40, ("127.0.0.1", port))
+            s.recvfrom(100)
+        return (time.perf_counter() - t0) / n * 1e6
+    finally:
+        os.killpg(echo.pid, signal.SIGKILL)
+        echo.wait(10)
+
+
+def lockstep(kind: str, tmp: Path, duration=10.0, record=False) -> dict:
+    run_dir = tmp / f"rtf_{kind}_{'bag' if record else 'nobag'}"
+    out = run_graph(kind, [str(config_file("paper.yaml"))], run_dir, duration=duration,
+                    domain_id=DOMAIN, bag=run_dir / "bag" if record else None)
     if out.code:
         raise RuntimeError(out.message)
-    text = (tmp / f"rtf_{kind}" / "plant.log").read_text()
+    text = (run_dir / "plant.log").read_text()
     m = re.search(r"steps=(\d+), sim_time_s=([0-9.]+), wall_time_s=([0-9.]+)", text)
     steps, sim, wall = int(m.group(1)), float(m.group(2)), float(m.group(3))
     return {"rtf": sim / wall, "cycle_us": wall / steps * 1e6}
@@ -100,15 +133,24 @@ def writer_only(tmp: Path, compression: str, n=200000, size=16) -> tuple:
 
 def main():
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; domain {DOMAIN}")
-    rtt = round_trip_us()
+    udp = udp_round_trip_us()
+    rtt_ex, cpu_ex = round_trip_us("rclpy")
+    rtt, cpu = round_trip_us("waitloop")
     print("\n| measure | value |\n|---|---|")
-    print(f"| DDS round trip between two rclpy processes (Fast DDS, reliable) | {rtt:.0f} µs |")
+    print(f"| UDP round trip between two Python processes (the OS floor) | {udp:.0f} µs |")
+    print(f"| DDS round trip between two rclpy processes, rclpy.spin (Fast DDS, reliable) | "
+          f"{rtt_ex:.0f} µs ({cpu_ex:.0f} µs CPU in the sender) |")
+    print(f"| DDS round trip between two rclpy processes, WaitLoop (what the nodes use) | "
+          f"{rtt:.0f} µs ({cpu:.0f} µs CPU in the sender) |")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for kind in ("smc", "fsmc", "bsmc", "ctpd"):
             r = lockstep(kind, tmp)
             print(f"| lockstep {kind.upper()}, dt = 1 ms, 10 s: real-time factor | {r['rtf']:.2f} "
                   f"(cycle {r['cycle_us']:.0f} µs = {r['cycle_us'] / rtt:.1f} round trips) |")
+        r = lockstep("fsmc", tmp, record=True)
+        print(f"| lockstep FSMC with the recorder | {r['rtf']:.2f} "
+              f"(cycle {r['cycle_us']:.0f} µs) |")
         for comp in ("none", "lz4", "zstd"):
             rate, mbs = writer_only(tmp, comp)
             print(f"| bag writer alone, {comp}, 144 B messages | {rate:,.0f} msg/s, "
