@@ -1,5 +1,6 @@
 """WaitLoop, the lean executor every node spins with: same callbacks as rclpy's executor."""
 
+import signal
 import time
 
 import pytest
@@ -120,3 +121,44 @@ def test_shutdown_ends_spin(ctx):
     assert not ctx.ok()
     loop.destroy()
     node.destroy_node()
+
+
+SIGNAL_SCRIPT = """
+import os, signal, sys, time
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+from uw_manipulator.nodes._spin import SignalStop, WaitLoop
+stop = SignalStop()
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+try:
+    os.kill(os.getpid(), signal.SIGINT)      # while 'building': KeyboardInterrupt here
+    time.sleep(1.0)
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("building: KeyboardInterrupt")
+stop = SignalStop()                           # a fresh one for the spinning phase
+node = rclpy.create_node("sigstop")
+node.create_timer(0.2, lambda: os.kill(os.getpid(), signal.SIGTERM))
+loop = WaitLoop(node, stop)
+t0 = time.monotonic()
+loop.spin()
+print(f"spinning: stopped by {stop.signum} after {time.monotonic() - t0:.2f} s", flush=True)
+loop.destroy()
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_signal_stop_interrupts_building_and_ends_spin():
+    import subprocess
+    import sys
+
+    from graphutil import graph_env
+
+    r = subprocess.run([sys.executable, "-c", SIGNAL_SCRIPT], env=graph_env(next_domain()),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "building: KeyboardInterrupt"
+    assert lines[1].startswith(f"spinning: stopped by {int(signal.SIGTERM)} after ")
+    assert float(lines[1].split()[-2]) < 2.0
