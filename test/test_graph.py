@@ -127,6 +127,29 @@ def test_signals_end_every_node_with_0(graph, tmp_path, sig):
     assert (tmp_path / "b" / "metadata.yaml").exists()
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig):
+    """The launcher's bootstrap makes a stop that lands before the node runs exit 0 too."""
+    import time
+    from pathlib import Path
+
+    p = graph.node("fsmc_controller")
+    status = Path(f"/proc/{p.popen.pid}/status")
+
+    def caught(signum):
+        line = [ln for ln in status.read_text().splitlines() if ln.startswith("SigCgt:")][0]
+        return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
+    # Python catches SIGINT once the interpreter is up; 0.1 s later the bootstrap has long set
+    # its handlers while the node's imports (numba, scipy, rclpy: about a second) still run.
+    end = time.monotonic() + 30
+    while not caught(signal.SIGINT) and time.monotonic() < end:
+        time.sleep(0.002)
+    time.sleep(0.1)
+    assert "controller" not in p.text()          # it has not started its node
+    p.signal(sig)
+    assert p.wait(30) == 0, p.text()
+
+
 def test_realtime_mode_runs_and_reports(graph, tmp_path):
     r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--no-bag", "--mode",
                   "realtime",
