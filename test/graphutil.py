@@ -2,23 +2,50 @@
 
 from __future__ import annotations
 
+import fcntl
 import itertools
 import os
+import random
 import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from uw_manipulator.launcher import node_command
 
-# A domain per test, offset by the pid so parallel test runs do not meet.
-_DOMAINS = itertools.count(1 + (os.getpid() * 7) % 50)
+#: Test runs on one machine split ROS domains 1..100 into blocks; a run holds one block (an
+#: flock, released when the process ends) and gives each test the next domain of it, so two
+#: runs at the same time never share a domain (a pid-based offset did not guarantee that).
+DOMAIN_BLOCK = 25
+
+
+def _reserve_block():
+    folder = Path(tempfile.gettempdir()) / "uw_manipulator_test_domains"
+    folder.mkdir(exist_ok=True)
+    blocks = list(range(100 // DOMAIN_BLOCK))
+    random.shuffle(blocks)
+    for b in blocks:
+        fh = open(folder / f"block{b}.lock", "w")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return b, fh
+        except BlockingIOError:
+            fh.close()
+    fh = open(folder / f"block{blocks[0]}.lock", "w")
+    fcntl.flock(fh, fcntl.LOCK_EX)          # every block busy: wait for that run to end
+    return blocks[0], fh
+
+
+_BLOCK, _BLOCK_LOCK = _reserve_block()
+_DOMAINS = itertools.cycle(range(1 + _BLOCK * DOMAIN_BLOCK, 1 + (_BLOCK + 1) * DOMAIN_BLOCK))
 
 
 def next_domain() -> int:
-    return next(_DOMAINS) % 101 + 1
+    """A ROS domain that no other test run on this machine uses while this one runs."""
+    return next(_DOMAINS)
 
 
 def graph_env(domain: int) -> dict:
