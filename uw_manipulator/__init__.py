@@ -1,23 +1,37 @@
 """uw_manipulator: two-link underwater arm, SMC/FSMC control, ROS 2 nodes, bags and reports.
 
 The names below import without ROS (no rclpy); the ROS nodes live in ``uw_manipulator.nodes``.
+They are loaded on first use (PEP 562), so importing a submodule, such as a node's entry
+point, does not pull in scipy, scikit-fuzzy and numba first.
 """
 
-from uw_manipulator.controllers import (CONTROLLERS, FSMC, SMC, BoundaryLayerSMC,
-                                        ComputedTorquePD, Controller)
-from uw_manipulator.fuzzy import FuzzyEngine, FuzzySpec
-from uw_manipulator.metrics import summarize
-from uw_manipulator.model import ArmModel
-from uw_manipulator.params import ArmParams, in_air
-from uw_manipulator.simulator import PlantStepper, SimResult, simulate
-from uw_manipulator.trajectories import (SECTION41, SECTION42, ConstantTrajectory,
-                                         QuinticTrajectory, SinusoidTrajectory, Trajectory)
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "ArmModel", "ArmParams", "in_air", "Trajectory", "SinusoidTrajectory", "ConstantTrajectory",
-    "QuinticTrajectory", "SECTION41", "SECTION42", "Controller", "SMC", "BoundaryLayerSMC",
-    "FSMC", "ComputedTorquePD", "CONTROLLERS", "FuzzyEngine", "FuzzySpec", "PlantStepper",
-    "SimResult", "simulate", "summarize", "__version__",
-]
+#: Public name -> the submodule that defines it.
+_EXPORTS = {
+    "ArmModel": "model", "ArmParams": "params", "in_air": "params",
+    "Trajectory": "trajectories", "SinusoidTrajectory": "trajectories",
+    "ConstantTrajectory": "trajectories", "QuinticTrajectory": "trajectories",
+    "SECTION41": "trajectories", "SECTION42": "trajectories",
+    "Controller": "controllers", "SMC": "controllers", "BoundaryLayerSMC": "controllers",
+    "FSMC": "controllers", "ComputedTorquePD": "controllers", "CONTROLLERS": "controllers",
+    "FuzzyEngine": "fuzzy", "FuzzySpec": "fuzzy", "PlantStepper": "simulator",
+    "SimResult": "simulator", "simulate": "simulator", "summarize": "metrics",
+}
+
+__all__ = [*_EXPORTS, "__version__"]
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'uw_manipulator' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"uw_manipulator.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted([*globals(), *_EXPORTS])

@@ -32,23 +32,10 @@ def _die_with_parent():
         pass
 
 
-#: Runs ``uw_manipulator.nodes.<argv[1]>`` as ``__main__``.  A node takes SIGINT/SIGTERM itself
-#: once it runs; this makes one that arrives during its imports (numba, scipy: up to a second or
-#: two) a clean exit 0 too, rather than death by the signal.
-NODE_BOOT = """\
-import runpy, signal, sys
-def _stop(signum, frame):
-    raise SystemExit(0)
-signal.signal(signal.SIGINT, _stop)
-signal.signal(signal.SIGTERM, _stop)
-sys.argv = sys.argv[1:]
-runpy.run_module("uw_manipulator.nodes." + sys.argv[0], run_name="__main__", alter_sys=True)
-"""
-
-
 def node_command(exe: str, ros_args=()) -> list[str]:
-    """The command line that runs node ``exe`` with this interpreter."""
-    cmd = [sys.executable, "-u", "-c", NODE_BOOT, exe]
+    """The command line that runs node ``exe`` with this interpreter (through
+    :mod:`uw_manipulator.nodes._boot`, so a stop during its start-up is a clean exit too)."""
+    cmd = [sys.executable, "-u", "-m", "uw_manipulator.nodes._boot", exe]
     if ros_args:
         cmd += ["--ros-args", *ros_args]
     return cmd
