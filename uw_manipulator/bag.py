@@ -338,10 +338,6 @@ def decode_messages(path, topics=None):
         yield ch.topic, rec.log_time, dec(rec.data)
 
 
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 def read_run(path):
     """A recorded run as a :class:`~uw_manipulator.simulator.SimResult`.
 
@@ -352,19 +348,19 @@ def read_run(path):
     import numpy as np
 
     from uw_manipulator.controllers import INTERNAL_NAMES
-    from uw_manipulator.simulator import SimResult, ns_to_s
+    from uw_manipulator.simulator import SimResult, ns_to_s, stamp_ns
 
     states, refs, cmds, internals, controller = [], {}, [], [], None
     for topic, _, msg in decode_messages(path):
         if topic == "/joint_states":
             names = list(msg.name)
             idx = [names.index("joint1"), names.index("joint2")]
-            states.append((_ns(msg.header.stamp), [msg.position[i] for i in idx],
+            states.append((stamp_ns(msg.header.stamp), [msg.position[i] for i in idx],
                            [msg.velocity[i] for i in idx],
                            [msg.effort[i] for i in idx] if len(msg.effort) else [np.nan] * 2))
         elif topic == "/reference_trajectory":
             pt = msg.points[0]
-            refs[_ns(msg.header.stamp)] = (list(pt.positions), list(pt.velocities),
+            refs[stamp_ns(msg.header.stamp)] = (list(pt.positions), list(pt.velocities),
                                            list(pt.accelerations) or [0.0, 0.0])
         elif topic == "/effort_controller/commands":
             cmds.append(list(msg.data))

@@ -288,7 +288,7 @@ def main(argv=None) -> int:
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
     # SIGTERM stops a graph as cleanly as Ctrl-C (and works where SIGINT is ignored, as in
-    # background jobs); `node` leaves signals to rclpy.
+    # background jobs); `node` leaves signals to the node it runs.
     if args.command != "node":
         signal.signal(signal.SIGTERM, _raise_interrupt)
         # Also when started as a background job, which inherits SIGINT ignored.

@@ -26,6 +26,11 @@ def ns_to_s(t_ns: int) -> float:
     return t_ns / 1e9
 
 
+def stamp_ns(stamp) -> int:
+    """A builtin_interfaces/Time (anything with ``sec`` and ``nanosec``) as integer ns."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
 def period_ns(dt: float) -> int:
     """``dt`` (s) as whole nanoseconds; refuses periods that are not a whole number of ns."""
     if not (math.isfinite(dt) and dt > 0):

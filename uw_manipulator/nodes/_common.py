@@ -110,6 +110,7 @@ class SchemaNode(Node):
         self.values = values
         self._steady = Clock(clock_type=STEADY)
         self._throttle: dict[str, float] = {}
+        self._sim_tick = ClockMsg()         # reused by set_sim_time
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -173,18 +174,17 @@ class SchemaNode(Node):
         """Feed this node's ROS clock from sim times the node handles anyway.
 
         rclpy's TimeSource subscribes to /clock for every node with ``use_sim_time``.  For the
-        plant (which makes /clock), the trajectory (which subscribes to it) and a controller
-        (whose states carry the stamp of the tick they belong to) that is one more delivery and
-        one more wake-up per step, and deliveries are what a lockstep step costs.  The node then
-        calls :meth:`set_sim_time` with each tick's time.  ``use_sim_time`` keeps its meaning;
-        switching it on at runtime brings rclpy's subscription back.
+        plant (which makes /clock), the trajectory and the recorder (which subscribe to it) and
+        a controller (whose states carry the stamp of the tick they belong to) that is one more
+        delivery and one more wake-up per step, and deliveries are what a lockstep step costs.
+        The node then calls :meth:`set_sim_time` with each tick's time.  ``use_sim_time`` keeps
+        its meaning; switching it on at runtime brings rclpy's subscription back.
         """
         ts = getattr(self, "_time_source", None)
         sub = getattr(ts, "_clock_sub", None)
         if sub is not None:
             self.destroy_subscription(sub)
             ts._clock_sub = None
-        self._sim_tick = ClockMsg()
 
     def set_sim_time(self, stamp) -> None:
         """Advance this node's ROS clock to ``stamp`` (builtin_interfaces/Time) when
@@ -197,11 +197,6 @@ class SchemaNode(Node):
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
         return self.create_timer(period, callback, clock=self._steady)
-
-
-def stamp_ns(stamp) -> int:
-    """builtin_interfaces/Time → integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def set_stamp(stamp, t_ns: int) -> None:

@@ -17,8 +17,8 @@ from trajectory_msgs.msg import JointTrajectory
 from uw_manipulator import config
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
-                                          STATE_TOPIC, SchemaNode, StartupError, run_node,
-                                          stamp_ns)
+                                          STATE_TOPIC, SchemaNode, StartupError, run_node)
+from uw_manipulator.simulator import stamp_ns
 
 #: Unpaired states or references kept while waiting for their partner.
 MAX_PENDING = 1000
