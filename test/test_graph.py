@@ -264,3 +264,28 @@ def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
             n.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_recorder_clock_follows_the_clock_it_records(tmp_path):
+    """The recorder's own /clock subscription also drives its ROS clock: no second one."""
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from graphutil import next_domain
+    from uw_manipulator.nodes.recorder import RecorderNode
+
+    rclpy.init(args=["--ros-args", "-p", "use_sim_time:=true", "-p", f"bag:={tmp_path / 'b'}",
+                     "-p", "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock']",
+                     "-p", "discovery_period:=0.0"], domain_id=next_domain())
+    try:
+        rec = RecorderNode()
+        clock_subs = [s for s in rec.subscriptions if s.topic_name == "/clock"]
+        assert clock_subs == [rec.subs["/clock"]]
+        rec.subs["/clock"].callback(serialize_message(Clock(clock=Time(sec=2, nanosec=9))))
+        assert rec.get_clock().now().nanoseconds == 2_000_000_009
+        rec.on_shutdown()
+        rec.destroy_node()
+    finally:
+        rclpy.try_shutdown()

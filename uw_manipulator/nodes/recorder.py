@@ -18,8 +18,8 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
 from uw_manipulator.bag import BagError, BagWriter, qos_yaml
-from uw_manipulator.nodes._common import (CLOCK_TOPIC, SchemaNode, StartupError, run_node,
-                                          stamp_ns)
+from uw_manipulator.nodes._common import CLOCK_TOPIC, SchemaNode, StartupError, run_node
+from uw_manipulator.simulator import stamp_ns
 
 
 class RecorderNode(SchemaNode):
@@ -92,10 +92,14 @@ class RecorderNode(SchemaNode):
             self.warn_throttled(f"type:{topic}", f"cannot record {topic} ({msgtype}): {exc}", 60)
             return
         is_clock = topic == CLOCK_TOPIC
+        if is_clock:
+            self.take_over_sim_clock()   # this subscription feeds the node's clock too
 
         def callback(data: bytes, topic=topic):
             if is_clock:
-                self.sim_ns = stamp_ns(deserialize_message(data, Clock).clock)
+                tick = deserialize_message(data, Clock).clock
+                self.sim_ns = stamp_ns(tick)
+                self.set_sim_time(tick)
             now = self.sim_ns if self.sim_ns is not None else self.get_clock().now().nanoseconds
             self.writer.write(topic, data, now)
         self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
