@@ -124,3 +124,19 @@ def test_runtime_parameter_changes(graph, ros):
                   ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1e-4))
     assert not unsafe.successful and "restart" in unsafe.reason
     assert ctrl.wait_for(r"parameters changed: epsilon=\[900.0, 700.0\]", 10)
+
+
+def test_plant_waits_until_its_clock_reaches_a_subscriber(graph, ros):
+    """A graph with a reference and a command publisher but nobody on /clock is not complete:
+    the first tick would reach no trajectory (the plant names what is missing)."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    node, ex = ros
+    node.create_publisher(JointTrajectory, "/reference_trajectory", DATA_QOS)
+    node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
+    node.create_subscription(JointState, "/joint_states", lambda m: None, DATA_QOS)
+    plant = graph.node("plant", "-p", "startup_timeout:=3.0")
+    assert spin_until(ex, lambda: plant.popen.poll() is not None, 60)
+    assert plant.wait() == 1
+    assert "/clock reaches 0 of 1 subscribers" in plant.text(), plant.text()
+    assert "graph complete" not in plant.text()

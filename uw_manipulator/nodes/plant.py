@@ -101,10 +101,20 @@ class PlantNode(SchemaNode):
         if msg.data:
             self.pending_ready.discard(topic)
 
+    def clock_reaches(self) -> tuple[int, int]:
+        """(matched, needed) subscribers of our /clock: every one the graph shows, at least one
+        (the trajectory).  A subscriber's ready flag says only that it has matched our writer;
+        a tick sent before our writer has matched it (volatile) never reaches it, and a
+        trajectory that misses tick 0 never answers step 0."""
+        return (self.clock_pub.get_subscription_count(),
+                max(1, self.count_subscribers(CLOCK_TOPIC)))
+
     def graph_ready(self) -> bool:
+        matched, needed = self.clock_reaches()
         return (not self.pending_ready
                 and self.cmd_sub.get_publisher_count() >= 1
                 and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
+                and matched >= needed
                 and self.count_publishers(REF_TOPIC) >= 1)
 
     def on_watchdog(self):
@@ -143,6 +153,9 @@ class PlantNode(SchemaNode):
         if n_sub < self.values["startup_subscribers"]:
             parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
                          f"on {STATE_TOPIC}")
+        matched, needed = self.clock_reaches()
+        if matched < needed:
+            parts.append(f"{CLOCK_TOPIC} reaches {matched} of {needed} subscribers")
         return "; ".join(parts) or "the controller stopped replying"
 
     def start(self):
