@@ -127,13 +127,18 @@ def test_signals_end_every_node_with_0(graph, tmp_path, sig):
     assert (tmp_path / "b" / "metadata.yaml").exists()
 
 
+@pytest.mark.parametrize("entry", ["launcher", "cli"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig):
-    """The launcher's bootstrap makes a stop that lands before the node runs exit 0 too."""
+def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig, entry):
+    """The nodes' entry point makes a stop that lands before the node runs exit 0 too, both
+    as the launcher (and lib/uw_manipulator/<exe>) start a node and as `uw-manipulator node`."""
+    import sys
     import time
     from pathlib import Path
 
-    p = graph.node("fsmc_controller")
+    cmd = [sys.executable, "-m", "uw_manipulator.cli", "node", "fsmc_controller"] \
+        if entry == "cli" else None
+    p = graph.node("fsmc_controller", cmd=cmd)
     status = Path(f"/proc/{p.popen.pid}/status")
 
     def caught(signum):

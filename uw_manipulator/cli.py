@@ -62,12 +62,13 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_node(args) -> int:
-    import importlib
+    # Through the same entry point as `ros2 run` (lib/uw_manipulator/<exe>), so that a stop
+    # signal during the node's start-up imports is a clean exit 0 here too.
+    from uw_manipulator.nodes import _boot
 
     if args.exe not in EXECUTABLES:
         raise CliError(f"unknown executable {args.exe!r}; expected one of {', '.join(EXECUTABLES)}")
-    module = importlib.import_module(f"uw_manipulator.nodes.{args.exe}")
-    return module.main(args=[args.exe, *args.rest])
+    return _boot.run(args.exe, args.rest)
 
 
 class Progress:
@@ -279,20 +280,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from uw_manipulator.bag import BagError
-    from uw_manipulator.config import ParameterError
-
     ap = build_parser()
     args, rest = ap.parse_known_args(argv)
     if rest and args.command not in ("node",):
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
+    if args.command == "node":
+        # Before any heavy import: the node's entry point takes the signals over at once.
+        try:
+            return cmd_node(args)
+        except CliError as exc:
+            print(f"uw-manipulator node: error: {exc}", file=sys.stderr)
+            return 1
+    from uw_manipulator.bag import BagError
+    from uw_manipulator.config import ParameterError
+
     # SIGTERM stops a graph as cleanly as Ctrl-C (and works where SIGINT is ignored, as in
-    # background jobs); `node` leaves signals to the node it runs.
-    if args.command != "node":
-        signal.signal(signal.SIGTERM, _raise_interrupt)
-        # Also when started as a background job, which inherits SIGINT ignored.
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    # background jobs).
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Also when started as a background job, which inherits SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
     except (CliError, ParameterError, ValueError, FileNotFoundError, BagError) as exc:
