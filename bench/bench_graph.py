@@ -1,4 +1,4 @@
-"""Graph benchmarks: DDS round trip, lockstep real-time factor, recorder throughput.
+"""Graph benchmarks: DDS round trip, lockstep floor and real-time factor, recorder throughput.
 
 Run: ``python bench/bench_graph.py`` (about 90 s; prints a Markdown table).  Every process
 it starts runs in its own ROS domain and process group and is ended by its id.
@@ -66,6 +66,27 @@ def udp_round_trip_us(n=5000) -> float:
     finally:
         os.killpg(echo.pid, signal.SIGKILL)
         echo.wait(10)
+
+
+def lockstep_floor(order: str, steps=10000) -> dict:
+    """``bench/lockstep_floor.py``: the graph's messages per step with no work in the nodes."""
+    env = node_env(DOMAIN)
+    script = str(HERE / "lockstep_floor.py")
+    others = [subprocess.Popen([sys.executable, script, role], env=env, start_new_session=True)
+              for role in ("controller", "trajectory")]
+    try:
+        out = subprocess.run([sys.executable, script, "plant", "--steps", str(steps),
+                              "--order", order], env=env, capture_output=True, text=True,
+                             timeout=120)
+        m = re.search(r"rtf ([0-9.]+) cycle ([0-9.]+)", out.stdout)
+        if m is None:
+            raise RuntimeError(f"lockstep_floor.py plant: {out.stdout}{out.stderr}")
+        return {"rtf": float(m.group(1)), "cycle_us": float(m.group(2))}
+    finally:
+        for p in others:
+            os.killpg(p.pid, signal.SIGINT)
+        for p in others:
+            p.wait(20)
 
 
 def lockstep(kind: str, tmp: Path, duration=10.0, record=False) -> dict:
@@ -142,6 +163,11 @@ def main():
           f"{rtt_ex:.0f} µs ({cpu_ex:.0f} µs CPU in the sender) |")
     print(f"| DDS round trip between two rclpy processes, WaitLoop (what the nodes use) | "
           f"{rtt:.0f} µs ({cpu:.0f} µs CPU in the sender) |")
+    for order in ("clock-first", "state-first"):
+        r = lockstep_floor(order)
+        print(f"| lockstep message pattern with no work in the nodes ({order}, "
+              f"bench/lockstep_floor.py): real-time factor | {r['rtf']:.2f} "
+              f"(cycle {r['cycle_us']:.0f} µs = {r['cycle_us'] / rtt:.1f} round trips) |")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for kind in ("smc", "fsmc", "bsmc", "ctpd"):
