@@ -76,6 +76,34 @@ def test_writer_bag_opens_with_rosbags(tmp_path):
     assert info["relative_file_paths"] == ["b_0.mcap"] and info["message_count"] == 50
 
 
+def fill_disk(writer: BagWriter) -> None:
+    """From now on the writer's file lives on a full disk (its descriptor points at /dev/full)."""
+    import os
+    full = os.open("/dev/full", os.O_WRONLY)
+    try:
+        os.dup2(full, writer._fh.fileno())
+    finally:
+        os.close(full)
+
+
+def test_full_disk_is_a_bag_error_and_close_still_ends(tmp_path):
+    from uw_manipulator.bag import BagError
+    w = BagWriter(tmp_path / "b", compression="none", chunk_size=4096)
+    w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    data = serialize_message(JointState(name=["joint1", "joint2"], position=[0.1, 0.2]))
+    w.write("/joint_states", data, 0)
+    w.flush()                                   # one chunk reaches the disk
+    fill_disk(w)
+    with pytest.raises(BagError, match="No space left on device"):
+        for k in range(1, 10_000):              # the next full chunk fails
+            w.write("/joint_states", data, k)
+    with pytest.raises(BagError, match="bag-repair"):
+        w.close()
+    assert w.closed
+    w.close()                                   # a second close does nothing
+    assert [t for _, t, _ in decode_messages(tmp_path / "b")][:1] == [0]   # the flushed chunk
+
+
 def test_definitions_are_full_and_parse():
     from rosbags.typesys import get_types_from_msg
     d = message_definition("trajectory_msgs/msg/JointTrajectory")

@@ -294,3 +294,34 @@ def test_recorder_clock_follows_the_clock_it_records(tmp_path):
         rec.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_recorder_on_a_full_disk_ends_with_one_error_line(tmp_path):
+    """A full disk ends the recorder with exit 1 and a line naming the bag, not a traceback."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from graphutil import next_domain
+    from test_bag import fill_disk
+    from uw_manipulator.bag import BagError
+    from uw_manipulator.nodes._common import NodeFinished
+    from uw_manipulator.nodes.recorder import RecorderNode
+
+    rclpy.init(args=["--ros-args", "-p", f"bag:={tmp_path / 'b'}", "-p", "chunk_size:=4096",
+                     "-p", "compression:=none",
+                     "-p", "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock']",
+                     "-p", "discovery_period:=0.0"], domain_id=next_domain())
+    try:
+        rec = RecorderNode()
+        fill_disk(rec.writer)
+        with pytest.raises(NodeFinished) as fin:
+            for k in range(10_000):
+                rec.subs["/clock"].callback(serialize_message(Clock()))
+        assert fin.value.code == 1
+        assert str(fin.value).startswith(f"error: cannot write bag {tmp_path / 'b'}: No space")
+        with pytest.raises(BagError, match="bag-repair"):   # run_node prints it as one line
+            rec.on_shutdown()
+        rec.destroy_node()
+    finally:
+        rclpy.try_shutdown()

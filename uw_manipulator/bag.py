@@ -174,14 +174,27 @@ class BagWriter:
         self.topics[name] = info
         return info
 
+    def _failed(self, exc: OSError) -> BagError:
+        """The one-line error for a failed write (a full disk, a vanished directory)."""
+        return BagError(f"cannot write bag {self.path}: {exc.strerror or exc}")
+
     def write(self, name: str, data: bytes, log_time: int, publish_time: int | None = None):
-        """Append one serialized (CDR) message; times in ns."""
+        """Append one serialized (CDR) message; times in ns.
+
+        Raises
+        ------
+        BagError
+            When the file system refuses the data (a full chunk reaches the disk here).
+        """
         info = self.topics[name]
-        self._writer.add_message(channel_id=info.channel_id, log_time=int(log_time),
-                                 data=bytes(data),
-                                 publish_time=int(publish_time if publish_time is not None
-                                                  else log_time),
-                                 sequence=info.count)
+        try:
+            self._writer.add_message(channel_id=info.channel_id, log_time=int(log_time),
+                                     data=bytes(data),
+                                     publish_time=int(publish_time if publish_time is not None
+                                                      else log_time),
+                                     sequence=info.count)
+        except OSError as exc:
+            raise self._failed(exc) from None
         info.count += 1
         if self.t_first is None or log_time < self.t_first:
             self.t_first = int(log_time)
@@ -189,17 +202,33 @@ class BagWriter:
 
     def flush(self):
         """Push the open chunk to disk (crash safety) and refresh metadata.yaml."""
-        self._writer.flush()   # finishes the open chunk and writes it through to the file
-        self.write_metadata()
+        try:
+            self._writer.flush()   # finishes the open chunk and writes it through to the file
+            self.write_metadata()
+        except OSError as exc:
+            raise self._failed(exc) from None
 
     def close(self):
-        """Write the MCAP summary and the final metadata.yaml."""
+        """Write the MCAP summary and the final metadata.yaml.
+
+        If the file system refuses them, the file is closed all the same and a
+        :class:`BagError` says so; the chunks already written stay readable and
+        ``uw-manipulator bag-repair`` restores summary and metadata once there is room.
+        """
         if self.closed:
             return
-        self._writer.finish()
-        self._fh.close()
         self.closed = True
-        self.write_metadata()
+        try:
+            self._writer.finish()
+            self._fh.close()
+            self.write_metadata()
+        except OSError as exc:
+            try:
+                self._fh.close()
+            except OSError:
+                pass                # the data that could not be written is lost either way
+            raise BagError(f"{self._failed(exc)}; the bag is incomplete, run `uw-manipulator "
+                           f"bag-repair {self.path}` once there is room") from None
 
     def write_metadata(self):
         counts = [(t.name, t.msgtype, t.qos, t.count) for t in self.topics.values()]

@@ -18,7 +18,8 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
 from uw_manipulator.bag import BagError, BagWriter, qos_yaml
-from uw_manipulator.nodes._common import CLOCK_TOPIC, SchemaNode, StartupError, run_node
+from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
+                                          run_node)
 from uw_manipulator.simulator import stamp_ns
 
 
@@ -55,7 +56,7 @@ class RecorderNode(SchemaNode):
         if v["discovery_period"] > 0:
             self.wall_timer(v["discovery_period"], self.discover)
         if v["flush_period"] > 0:
-            self.wall_timer(v["flush_period"], self.writer.flush)
+            self.wall_timer(v["flush_period"], self.flush)
         self.get_logger().info(f"recording to {self.writer.path} ({v['compression']})")
 
     def wanted(self, topic: str) -> bool:
@@ -101,9 +102,18 @@ class RecorderNode(SchemaNode):
                 self.sim_ns = stamp_ns(tick)
                 self.set_sim_time(tick)
             now = self.sim_ns if self.sim_ns is not None else self.get_clock().now().nanoseconds
-            self.writer.write(topic, data, now)
+            try:
+                self.writer.write(topic, data, now)
+            except BagError as exc:
+                raise NodeFinished(1, f"error: {exc}") from None
         self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
         self.get_logger().info(f"subscribed to {topic} ({msgtype})")
+
+    def flush(self):
+        try:
+            self.writer.flush()
+        except BagError as exc:
+            raise NodeFinished(1, f"error: {exc}") from None
 
     def on_shutdown(self):
         self.writer.close()
