@@ -1,6 +1,6 @@
 """Graph benchmarks: DDS round trip, lockstep floor and real-time factor, recorder throughput.
 
-Run: ``python bench/bench_graph.py`` (about 90 s; prints a Markdown table).  Every process
+Run: ``python bench/bench_graph.py`` (about 2 min; prints a Markdown table).  Every process
 it starts runs in its own ROS domain and process group and is ended by its id.
 """
 
