@@ -14,8 +14,8 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
 from uw_manipulator import config
-from uw_manipulator.bag import (BagWriter, decode_messages, has_summary, iter_messages,
-                                message_definition, read_run, repair)
+from uw_manipulator.bag import (BagWriter, LogClock, cdr_stamp_ns, decode_messages, has_summary,
+                                iter_messages, message_definition, read_run, repair)
 from uw_manipulator.launcher import graph_topics
 from uw_manipulator.metrics import summarize
 from conftest import REPO
@@ -102,6 +102,59 @@ def test_full_disk_is_a_bag_error_and_close_still_ends(tmp_path):
     assert w.closed
     w.close()                                   # a second close does nothing
     assert [t for _, t, _ in decode_messages(tmp_path / "b")][:1] == [0]   # the flushed chunk
+
+
+def test_log_clock_logs_at_the_tick_sent_before_not_the_one_taken_last():
+    lc = LogClock(max_stamp_lead_ns=2_000)
+    assert lc.log_time(5) is None                         # no tick yet: the caller decides
+    for src, tick in [(10, 0), (20, 1_000), (30, 2_000)]:
+        lc.tick(src, tick)
+    # A command sent at 25 (reply to the state of tick 1_000) is taken after tick 2_000.
+    assert lc.log_time(25) == 1_000
+    assert lc.log_time(20) == 1_000 and lc.log_time(35) == 2_000
+    assert lc.log_time(5) == 0                            # before the first tick: the first
+    # A reference sent at 25 for 2_000 (one step ahead) is logged at its stamp ...
+    assert lc.log_time(25, stamp_ns=2_000) == 2_000
+    # ... but not a stamp from another clock, nor one behind the time of sending.
+    assert lc.log_time(25, stamp_ns=10**18) == 1_000
+    assert lc.log_time(25, stamp_ns=0) == 1_000
+    assert LogClock(max_stamp_lead_ns=0).log_time(25, stamp_ns=2_000) is None
+
+
+def test_cdr_stamp_is_read_without_decoding():
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    js = JointState(name=["joint1"], position=[1.0])
+    js.header.stamp = Time(sec=3, nanosec=250)
+    assert cdr_stamp_ns(serialize_message(js)) == 3_000_000_250
+    ref = JointTrajectory(joint_names=["joint1"])
+    ref.header.stamp = Time(sec=0, nanosec=999_999_999)
+    assert cdr_stamp_ns(serialize_message(ref)) == 999_999_999
+    assert cdr_stamp_ns(serialize_message(Clock(clock=Time(sec=7, nanosec=1)))) == 7_000_000_001
+    assert cdr_stamp_ns(b"\x00\x01\x00") is None
+
+
+def test_rerun_logs_every_message_at_the_same_time(graph, recorded, tmp_path):
+    """INTERFACES: a rerun of a lockstep study gives the same messages with the same times
+    (per topic; ~/stats runs on a wall timer and is left out)."""
+    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--duration", "0.5",
+                  "--bag", str(tmp_path / "again"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    topics = LOCKSTEP_TOPICS + ["/plant/markers"]
+    runs = []
+    for bag in (recorded, tmp_path / "again"):
+        per_topic = {t: [] for t in topics}
+        for topic, _, t, data in iter_messages(bag, topics):
+            per_topic[topic].append((t, bytes(data)))
+        runs.append(per_topic)
+    for topic in topics:
+        assert len(runs[1][topic]) == len(runs[0][topic]) > 0, topic
+        assert [t for t, _ in runs[1][topic]] == [t for t, _ in runs[0][topic]], topic
+    # The plant's messages are logged at the tick they belong to.
+    for (t, data) in runs[0]["/joint_states"] + runs[0]["/reference_trajectory"]:
+        assert cdr_stamp_ns(data) == t
 
 
 def test_definitions_are_full_and_parse():

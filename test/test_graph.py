@@ -288,7 +288,8 @@ def test_recorder_clock_follows_the_clock_it_records(tmp_path):
         rec = RecorderNode()
         clock_subs = [s for s in rec.subscriptions if s.topic_name == "/clock"]
         assert clock_subs == [rec.subs["/clock"]]
-        rec.subs["/clock"].callback(serialize_message(Clock(clock=Time(sec=2, nanosec=9))))
+        rec.subs["/clock"].callback(serialize_message(Clock(clock=Time(sec=2, nanosec=9))),
+                                    {"source_timestamp": 1})
         assert rec.get_clock().now().nanoseconds == 2_000_000_009
         rec.on_shutdown()
         rec.destroy_node()
@@ -317,7 +318,7 @@ def test_recorder_on_a_full_disk_ends_with_one_error_line(tmp_path):
         fill_disk(rec.writer)
         with pytest.raises(NodeFinished) as fin:
             for k in range(10_000):
-                rec.subs["/clock"].callback(serialize_message(Clock()))
+                rec.subs["/clock"].callback(serialize_message(Clock()), {"source_timestamp": k})
         assert fin.value.code == 1
         assert str(fin.value).startswith(f"error: cannot write bag {tmp_path / 'b'}: No space")
         with pytest.raises(BagError, match="bag-repair"):   # run_node prints it as one line

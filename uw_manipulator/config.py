@@ -284,6 +284,9 @@ RECORDER = [
     Param("discovery_period", 0.2, "wall time between looks for new topics; 0: only the "
           "topics subscribed at start", "s", 0, 3600),
     Param("min_free_mb", 64, "refuse to start with less free disk space", "MiB", 0, 2**20),
+    Param("max_stamp_lead", 1.0, "a message whose header stamp is at most this far after its "
+          "sim time of sending is logged at its stamp (references sent ahead); 0: never",
+          "s", 0, 3600),
 ]
 
 PLAYER = [

@@ -111,10 +111,12 @@ class ControllerNode(SchemaNode):
                 del store[k]
         self.last_ns = t_ns
         tau = self.controller.compute(q, dq, qd, dqd, ddqd)
-        self.cmd.data = [float(tau[0]), float(tau[1])]
-        self.cmd_pub.publish(self.cmd)
+        # Internals before the command: sent after it they could leave after the plant's next
+        # tick, and a recorder would log them at step k or k+1 depending on that race.
         self.internals.data = self.controller.out[:2 * len(INTERNAL_NAMES)].tolist()
         self.int_pub.publish(self.internals)
+        self.cmd.data = [float(tau[0]), float(tau[1])]
+        self.cmd_pub.publish(self.cmd)
 
     def apply_runtime(self, values: dict, changes: dict) -> None:
         self.controller.set_gains(**config.runtime_gains(self.kind, values))

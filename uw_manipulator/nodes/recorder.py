@@ -2,8 +2,9 @@
 
 Topics given in ``subscribe_at_start`` are subscribed to at once; others are found by looking at
 the graph every ``discovery_period`` and subscribed to with a QoS compatible with their
-publishers.  The log time of a message is the simulation time (the latest ``/clock``) at
-reception.  SIGINT/SIGTERM finalise the bag; after ``kill -9`` the flushed chunks stay readable
+publishers.  The log time of a message is the simulation time at which it was sent (the latest
+``/clock`` sent before it, :class:`~uw_manipulator.bag.LogClock`), the same on every rerun of a
+lockstep study.  SIGINT/SIGTERM finalise the bag; after ``kill -9`` the flushed chunks stay readable
 and ``uw-manipulator bag-repair`` restores summary and metadata.
 """
 
@@ -13,11 +14,12 @@ import importlib
 import re
 import time
 
+from rclpy.exceptions import InvalidHandle
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 
-from uw_manipulator.bag import BagError, BagWriter, qos_yaml
+from uw_manipulator.bag import BagError, BagWriter, LogClock, cdr_stamp_ns, qos_yaml
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
                                           run_node)
 from uw_manipulator.simulator import stamp_ns
@@ -44,6 +46,7 @@ class RecorderNode(SchemaNode):
         self.explicit = {t for t in v["topics"] if t}
         self.subs = {}
         self.sim_ns = None
+        self.log_clock = LogClock(round(v["max_stamp_lead"] * 1e9))
         for entry in (e for e in v["subscribe_at_start"] if e):
             topic, sep, msgtype = entry.partition("=")
             if not sep:
@@ -95,19 +98,42 @@ class RecorderNode(SchemaNode):
         is_clock = topic == CLOCK_TOPIC
         if is_clock:
             self.take_over_sim_clock()   # this subscription feeds the node's clock too
+        fields = iter(cls.get_fields_and_field_types().items())
+        stamped = next(fields, None) == ("header", "std_msgs/Header")
 
-        def callback(data: bytes, topic=topic):
+        def callback(data: bytes, info: dict, topic=topic):
             if is_clock:
                 tick = deserialize_message(data, Clock).clock
                 self.sim_ns = stamp_ns(tick)
                 self.set_sim_time(tick)
-            now = self.sim_ns if self.sim_ns is not None else self.get_clock().now().nanoseconds
+                self.log_clock.tick(info["source_timestamp"], self.sim_ns)
+                now = self.sim_ns
+            else:
+                # Ticks sent before this message are in our /clock queue by now (one host,
+                # in order): take them first, so the log time does not depend on who was first.
+                self.take_pending_ticks()
+                now = self.log_clock.log_time(info["source_timestamp"],
+                                              cdr_stamp_ns(data) if stamped else None)
+                if now is None:
+                    now = self.get_clock().now().nanoseconds
             try:
                 self.writer.write(topic, data, now)
             except BagError as exc:
                 raise NodeFinished(1, f"error: {exc}") from None
         self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
         self.get_logger().info(f"subscribed to {topic} ({msgtype})")
+
+    def take_pending_ticks(self):
+        """Record every /clock message already delivered to us."""
+        sub = self.subs.get(CLOCK_TOPIC)
+        while sub is not None:
+            try:
+                taken = sub.handle.take_message(sub.msg_type, True)
+            except InvalidHandle:
+                return
+            if taken is None:
+                return
+            sub.callback(*taken)
 
     def flush(self):
         try:
