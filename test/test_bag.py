@@ -106,19 +106,22 @@ def test_full_disk_is_a_bag_error_and_close_still_ends(tmp_path):
 
 def test_log_clock_logs_at_the_tick_sent_before_not_the_one_taken_last():
     lc = LogClock(max_stamp_lead_ns=2_000)
-    assert lc.log_time(5) is None                         # no tick yet: the caller decides
+    assert lc.sent_time(5) is None                        # no tick yet: the caller decides
     for src, tick in [(10, 0), (20, 1_000), (30, 2_000)]:
         lc.tick(src, tick)
     # A command sent at 25 (reply to the state of tick 1_000) is taken after tick 2_000.
-    assert lc.log_time(25) == 1_000
-    assert lc.log_time(20) == 1_000 and lc.log_time(35) == 2_000
-    assert lc.log_time(5) == 0                            # before the first tick: the first
-    # A reference sent at 25 for 2_000 (one step ahead) is logged at its stamp ...
-    assert lc.log_time(25, stamp_ns=2_000) == 2_000
+    assert lc.sent_time(25) == 1_000
+    assert lc.sent_time(20) == 1_000 and lc.sent_time(35) == 2_000
+    assert lc.sent_time(5) == 0                           # before the first tick: the first
+    assert lc.log_time(1_000) == 1_000
+    # A reference sent at 1_000 for 2_000 (one step ahead) is logged at its stamp, also when it
+    # overtook the tick it answers (looked up one tick early) ...
+    assert lc.log_time(1_000, stamp_ns=2_000) == 2_000
+    assert lc.log_time(0, stamp_ns=2_000) == 2_000
     # ... but not a stamp from another clock, nor one behind the time of sending.
-    assert lc.log_time(25, stamp_ns=10**18) == 1_000
-    assert lc.log_time(25, stamp_ns=0) == 1_000
-    assert LogClock(max_stamp_lead_ns=0).log_time(25, stamp_ns=2_000) is None
+    assert lc.log_time(1_000, stamp_ns=10**18) == 1_000
+    assert lc.log_time(1_000, stamp_ns=0) == 1_000
+    assert LogClock(max_stamp_lead_ns=0).log_time(1_000, stamp_ns=2_000) == 1_000
 
 
 def test_cdr_stamp_is_read_without_decoding():
@@ -151,10 +154,42 @@ def test_rerun_logs_every_message_at_the_same_time(graph, recorded, tmp_path):
         runs.append(per_topic)
     for topic in topics:
         assert len(runs[1][topic]) == len(runs[0][topic]) > 0, topic
-        assert [t for t, _ in runs[1][topic]] == [t for t, _ in runs[0][topic]], topic
+        differ = [(k, a[0], b[0]) for k, (a, b) in enumerate(zip(runs[0][topic], runs[1][topic]))
+                  if a[0] != b[0]]
+        assert not differ, f"{topic}: {len(differ)} log times differ, first (index, t1, t2) " \
+                           f"{differ[:3]}"
     # The plant's messages are logged at the tick they belong to.
     for (t, data) in runs[0]["/joint_states"] + runs[0]["/reference_trajectory"]:
         assert cdr_stamp_ns(data) == t
+
+
+def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
+    """The recorder is frozen (SIGSTOP) for the whole run and thawed once the plant has
+    finished: the nodes wait for its acknowledgements before they exit, and the recorder
+    records its backlog before it closes the bag."""
+    bag = tmp_path / "lag"
+    topics = "[" + ",".join(f"'{t}'" for t in graph_topics("fsmc")) + "]"
+    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", f"subscribe_at_start:={topics}",
+                     "-p", "discovery_period:=0.0")
+    assert rec.wait_for("recording to", 60)
+    others = [graph.node("trajectory"), graph.node("fsmc_controller")]
+    plant = graph.node("plant", "-p", "duration:=0.3", "-p", "startup_subscribers:=2", "-p",
+                       "wait_for:=['/recorder/ready','/trajectory/ready','/fsmc_controller/ready']")
+    assert plant.wait_for("graph complete", 60), plant.text()
+    rec.signal(signal.SIGSTOP)
+    try:
+        assert plant.wait_for("finished: mode=lockstep, steps=300", 60), plant.text()
+    finally:
+        rec.signal(signal.SIGCONT)
+    assert plant.wait(30) == 0, plant.text()
+    for p in others + [rec]:
+        p.signal(signal.SIGINT)
+    for p in others + [rec]:
+        assert p.wait(30) == 0, p.text()
+    counts = {}
+    for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
+        counts[topic] = counts.get(topic, 0) + 1
+    assert counts == {t: expected_count(t, 300) for t in LOCKSTEP_TOPICS}
 
 
 def test_definitions_are_full_and_parse():

@@ -266,6 +266,13 @@ class LogClock:
         (ns); 0 never uses stamps.
     history : int
         Ticks remembered; a message sent before the oldest of them is logged at that one.
+
+    Notes
+    -----
+    A message can reach the recorder before a tick sent earlier (the plant writes /clock to the
+    trajectory before the recorder, and the trajectory answers at once): then it is looked up
+    among older ticks.  Only references are sent in reaction to /clock alone, and their stamp
+    puts them right.
     """
 
     def __init__(self, max_stamp_lead_ns: int = 1_000_000_000, history: int = 100_000):
@@ -276,18 +283,22 @@ class LogClock:
         """Note a ``/clock`` message: sent at wall time ``source_ns``, for sim time ``tick_ns``."""
         self._ticks.append((int(source_ns), int(tick_ns)))
 
-    def log_time(self, source_ns: int, stamp_ns: int | None = None) -> int | None:
-        """Log time (ns) of a message sent at wall time ``source_ns``; ``None`` before any tick."""
+    def sent_time(self, source_ns: int) -> int | None:
+        """Sim time (ns) at which a message sent at wall time ``source_ns`` was sent: the tick of
+        the latest /clock sent before it; ``None`` before any tick is known."""
         if not self._ticks:
             return None
-        sent = self._ticks[0][1]
         for src, tick in reversed(self._ticks):     # the match is almost always the last one
             if src <= source_ns:
-                sent = tick
-                break
-        if stamp_ns is not None and 0 < stamp_ns - sent <= self.max_stamp_lead_ns:
+                return tick
+        return self._ticks[0][1]
+
+    def log_time(self, sent_ns: int, stamp_ns: int | None = None) -> int:
+        """Log time (ns) of a message sent at sim time ``sent_ns`` with header stamp
+        ``stamp_ns`` (``None``: no header)."""
+        if stamp_ns is not None and 0 < stamp_ns - sent_ns <= self.max_stamp_lead_ns:
             return stamp_ns
-        return sent
+        return sent_ns
 
 
 def write_metadata(path: Path, files: list[str], topics, start: int, duration: int,

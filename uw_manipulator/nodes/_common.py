@@ -12,6 +12,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -33,6 +34,8 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 STEADY = ClockType.STEADY_TIME
+#: How long a stopping node waits for its subscribers to acknowledge what it published (s).
+ACK_TIMEOUT_S = 3.0
 #: Readiness flags: a late subscriber still gets the last value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -194,6 +197,25 @@ class SchemaNode(Node):
             self._sim_tick.clock = stamp
             ts.clock_callback(self._sim_tick)
 
+    def wait_for_acks(self, timeout: float) -> list[str]:
+        """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
+        acknowledged what this node published; the topics still unacknowledged.
+
+        A node that exits right after its last publish takes with it whatever a slow
+        subscriber (a lagging recorder) had not received yet: a reliable writer keeps resending
+        only while it lives.
+        """
+        end = time.monotonic() + timeout
+        missing = []
+        for pub in list(self.publishers):
+            left = max(0.0, end - time.monotonic())
+            try:
+                if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                    missing.append(pub.topic_name)
+            except Exception:  # a publisher destroyed meanwhile has nothing to wait for
+                continue
+        return missing
+
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
         return self.create_timer(period, callback, clock=self._steady)
@@ -239,6 +261,10 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             except Exception as exc:  # a failing clean-up must not hide the exit status
                 print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
                 code = code or 1
+            missing = node.wait_for_acks(ACK_TIMEOUT_S)
+            if missing:
+                print(f"[{node.get_name()}] not acknowledged by every subscriber within "
+                      f"{ACK_TIMEOUT_S:g} s: {', '.join(missing)}", file=sys.stderr, flush=True)
             if stop.requested:
                 # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1)
                 # rather than hang the graph's stop.

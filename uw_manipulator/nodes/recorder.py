@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import re
+import sys
 import time
 
 from rclpy.exceptions import InvalidHandle
@@ -23,6 +24,10 @@ from uw_manipulator.bag import BagError, BagWriter, LogClock, cdr_stamp_ns, qos_
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
                                           run_node)
 from uw_manipulator.simulator import stamp_ns
+
+
+#: Longest a stopping recorder spends recording what it had not taken yet (s).
+DRAIN_TIMEOUT_S = 10.0
 
 
 class RecorderNode(SchemaNode):
@@ -112,10 +117,10 @@ class RecorderNode(SchemaNode):
                 # Ticks sent before this message are in our /clock queue by now (one host,
                 # in order): take them first, so the log time does not depend on who was first.
                 self.take_pending_ticks()
-                now = self.log_clock.log_time(info["source_timestamp"],
-                                              cdr_stamp_ns(data) if stamped else None)
-                if now is None:
-                    now = self.get_clock().now().nanoseconds
+                sent = self.log_clock.sent_time(info["source_timestamp"])
+                if sent is None:            # before the first tick: the node's clock
+                    sent = self.get_clock().now().nanoseconds
+                now = self.log_clock.log_time(sent, cdr_stamp_ns(data) if stamped else None)
             try:
                 self.writer.write(topic, data, now)
             except BagError as exc:
@@ -141,7 +146,29 @@ class RecorderNode(SchemaNode):
         except BagError as exc:
             raise NodeFinished(1, f"error: {exc}") from None
 
+    def drain(self, timeout: float = DRAIN_TIMEOUT_S) -> int:
+        """Record what has reached our subscriptions but was not taken yet (a stop while the
+        recorder lags behind the graph); the number of messages taken."""
+        end = time.monotonic() + timeout
+        n, again = 0, True
+        while again and time.monotonic() < end:
+            again = False
+            for sub in list(self.subs.values()):
+                try:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                except InvalidHandle:
+                    continue
+                if taken is not None:
+                    sub.callback(*taken)
+                    n += 1
+                    again = True
+        return n
+
     def on_shutdown(self):
+        try:
+            self.drain()
+        except NodeFinished as fin:     # the disk filled while draining
+            print(f"[recorder] {fin}", file=sys.stderr, flush=True)
         self.writer.close()
         counts = ", ".join(f"{t.name}: {t.count}" for t in self.writer.topics.values())
         print(f"[recorder] bag {self.writer.path} closed; {counts}", flush=True)
@@ -152,5 +179,4 @@ def main(args=None):
 
 
 if __name__ == "__main__":
-    import sys
     sys.exit(main())
