@@ -34,8 +34,9 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 STEADY = ClockType.STEADY_TIME
-#: How long a stopping node waits for its subscribers to acknowledge what it published (s).
-ACK_TIMEOUT_S = 3.0
+#: How long a stopping node waits for its subscribers to acknowledge what it published (s):
+#: samples a lagging reader missed are resent only after Fast DDS's next heartbeat (3 s).
+ACK_TIMEOUT_S = 8.0
 #: Readiness flags: a late subscriber still gets the last value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
