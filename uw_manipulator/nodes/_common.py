@@ -161,14 +161,22 @@ class SchemaNode(Node):
             self._throttle[key] = now
             self.get_logger().warning(message)
 
-    def signal_ready_when_connected(self, subscriptions, what: str) -> None:
+    def signal_ready_when_connected(self, subscriptions, what: str, publishers=()) -> None:
         """Publish ``True`` once on the latched ``~/ready`` when every subscription has a
-        matched publisher, so a lockstep plant can wait for this node (``wait_for``)."""
+        matched publisher and every one of ``publishers`` has matched every subscription the
+        graph shows on its topic, so a lockstep plant can wait for this node (``wait_for``).
+
+        The second half matters for a recorder started before us: a volatile message sent
+        before our writer has matched its reader never reaches the bag, whatever the
+        recorder's own ready flag says (that one proves only its reader side)."""
         self._ready_pub = self.create_publisher(Bool, "~/ready", LATCHED_QOS)
         subs = list(subscriptions)
+        pubs = list(publishers)
 
         def check():
-            if all(s.get_publisher_count() >= 1 for s in subs):
+            if all(s.get_publisher_count() >= 1 for s in subs) and all(
+                    p.get_subscription_count() >= self.count_subscribers(p.topic_name)
+                    for p in pubs):
                 self._ready_pub.publish(Bool(data=True))
                 self.get_logger().info(f"connected: {what}")
                 self.destroy_timer(timer)

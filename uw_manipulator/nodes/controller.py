@@ -50,7 +50,8 @@ class ControllerNode(SchemaNode):
         subs = [self.create_subscription(JointState, STATE_TOPIC, self.on_state, DATA_QOS),
                 self.create_subscription(JointTrajectory, REF_TOPIC, self.on_reference,
                                          DATA_QOS)]
-        self.signal_ready_when_connected(subs, f"{STATE_TOPIC} and {REF_TOPIC}")
+        self.signal_ready_when_connected(subs, f"{STATE_TOPIC} and {REF_TOPIC}",
+                                         publishers=[self.cmd_pub, self.int_pub])
         # A state is stamped with its clock tick: the node's sim clock follows the states, which
         # spares a /clock wake-up on the lockstep critical path.
         self.take_over_sim_clock()

@@ -115,7 +115,10 @@ class PlantNode(SchemaNode):
                 and self.cmd_sub.get_publisher_count() >= 1
                 and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
                 and matched >= needed
-                and self.count_publishers(REF_TOPIC) >= 1)
+                and self.count_publishers(REF_TOPIC) >= 1
+                # Our ~/ topics reach a recorder from the first step too.
+                and all(p.get_subscription_count() >= self.count_subscribers(p.topic_name)
+                        for p in (self.breakdown_pub, self.marker_pub)))
 
     def on_watchdog(self):
         now = time.monotonic()

@@ -33,7 +33,7 @@ class TrajectoryNode(SchemaNode):
         self.lookahead = self.values["lookahead"]
         self.pub = self.create_publisher(JointTrajectory, REF_TOPIC, DATA_QOS)
         self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS)
-        self.signal_ready_when_connected([self.sub], CLOCK_TOPIC)
+        self.signal_ready_when_connected([self.sub], CLOCK_TOPIC, publishers=[self.pub])
         self.take_over_sim_clock()
         # Stamps already published that a later tick may still ask for.
         self.sent: deque[int] = deque()
