@@ -182,10 +182,12 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     finally:
         rec.signal(signal.SIGCONT)
     assert plant.wait(30) == 0, plant.text()
-    for p in others + [rec]:
+    for p in others:                # as `uw-manipulator run` does: the recorder last
         p.signal(signal.SIGINT)
-    for p in others + [rec]:
+    for p in others:
         assert p.wait(30) == 0, p.text()
+    rec.signal(signal.SIGINT)
+    assert rec.wait(30) == 0, rec.text()
     counts = {}
     for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
         counts[topic] = counts.get(topic, 0) + 1
