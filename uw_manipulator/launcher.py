@@ -110,24 +110,20 @@ class Graph:
         return None
 
     def stop(self, timeout: float = 15.0) -> dict[str, int]:
-        """SIGINT to every node, the recorder last, then SIGKILL to what is left after
-        ``timeout`` (or at once on a second Ctrl-C); exit codes.
-
-        The recorder stops only once the other nodes have gone: a stopping node waits for its
-        subscribers' acknowledgements, and what a lagging recorder missed is resent to it then.
-        """
+        """SIGINT to the group, then SIGKILL to what is left after ``timeout`` (or at once on a
+        second Ctrl-C); exit codes."""
+        if self.pgid is not None and any(p.popen.poll() is None for p in self.procs):
+            try:
+                os.killpg(self.pgid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
         end = time.monotonic() + timeout
         try:
-            for group in ([p for p in self.procs if p.name != "recorder"],
-                          [p for p in self.procs if p.name == "recorder"]):
-                for p in group:
-                    if p.popen.poll() is None:
-                        p.popen.send_signal(signal.SIGINT)
-                for p in group:
-                    try:
-                        p.popen.wait(max(0.1, end - time.monotonic()))
-                    except subprocess.TimeoutExpired:
-                        pass
+            for p in self.procs:
+                try:
+                    p.popen.wait(max(0.1, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
         except KeyboardInterrupt:
             pass  # asked again: stop waiting, kill below
         if any(p.popen.poll() is None for p in self.procs):
