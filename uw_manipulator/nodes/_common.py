@@ -175,12 +175,24 @@ class SchemaNode(Node):
 
         def check():
             if all(s.get_publisher_count() >= 1 for s in subs) and all(
-                    p.get_subscription_count() >= self.count_subscribers(p.topic_name)
-                    for p in pubs):
+                    self.reaches_graph(p) for p in pubs):
                 self._ready_pub.publish(Bool(data=True))
                 self.get_logger().info(f"connected: {what}")
                 self.destroy_timer(timer)
         timer = self.wall_timer(0.02, check)
+
+    def subscribers_reached(self, pub, at_least: int = 0) -> tuple[int, int]:
+        """(matched, shown) for publisher ``pub``: the subscriptions its writer has matched and
+        those the graph shows on its topic (at least ``at_least``).  A subscriber's match of our
+        writer does not prove ours of it, and a volatile message sent before that never
+        reaches it."""
+        return (pub.get_subscription_count(),
+                max(at_least, self.count_subscribers(pub.topic_name)))
+
+    def reaches_graph(self, pub, at_least: int = 0) -> bool:
+        """Whether ``pub`` has matched every subscription the graph shows on its topic."""
+        matched, shown = self.subscribers_reached(pub, at_least)
+        return matched >= shown
 
     def take_over_sim_clock(self) -> None:
         """Feed this node's ROS clock from sim times the node handles anyway.

@@ -45,6 +45,22 @@ def _drive(coro) -> None:
         raise RuntimeError("a callback awaited a future; WaitLoop runs synchronous callbacks")
 
 
+def take_one(sub) -> bool:
+    """Take one message from subscription ``sub`` and run its callback; False when there was
+    none (or the subscription is gone)."""
+    try:
+        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+    except InvalidHandle:
+        return False
+    if taken is None:
+        return False
+    if sub._callback_type is Subscription.CallbackType.MessageOnly:
+        sub.callback(taken[0])
+    else:
+        sub.callback(*taken)
+    return True
+
+
 class SignalStop:
     """SIGINT and SIGTERM, seen by a watcher thread through Python's signal wake-up fd.
 
@@ -224,15 +240,7 @@ class WaitLoop:
             sub = self._subs.get(ptr)
             if sub is None:
                 continue
-            try:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            except InvalidHandle:
-                continue
-            if taken is not None:
-                if sub._callback_type is Subscription.CallbackType.MessageOnly:
-                    sub.callback(taken[0])
-                else:
-                    sub.callback(*taken)
+            take_one(sub)
         for ptr in ready_v:
             srv = self._services.get(ptr)
             if srv is None:

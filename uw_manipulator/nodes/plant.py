@@ -103,22 +103,18 @@ class PlantNode(SchemaNode):
 
     def clock_reaches(self) -> tuple[int, int]:
         """(matched, needed) subscribers of our /clock: every one the graph shows, at least one
-        (the trajectory).  A subscriber's ready flag says only that it has matched our writer;
-        a tick sent before our writer has matched it (volatile) never reaches it, and a
-        trajectory that misses tick 0 never answers step 0."""
-        return (self.clock_pub.get_subscription_count(),
-                max(1, self.count_subscribers(CLOCK_TOPIC)))
+        (the trajectory, which never answers step 0 if it misses tick 0)."""
+        return self.subscribers_reached(self.clock_pub, at_least=1)
 
     def graph_ready(self) -> bool:
-        matched, needed = self.clock_reaches()
         return (not self.pending_ready
                 and self.cmd_sub.get_publisher_count() >= 1
                 and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
-                and matched >= needed
+                and self.reaches_graph(self.clock_pub, at_least=1)
                 and self.count_publishers(REF_TOPIC) >= 1
                 # Our ~/ topics reach a recorder from the first step too.
-                and all(p.get_subscription_count() >= self.count_subscribers(p.topic_name)
-                        for p in (self.breakdown_pub, self.marker_pub)))
+                and self.reaches_graph(self.breakdown_pub)
+                and self.reaches_graph(self.marker_pub))
 
     def on_watchdog(self):
         now = time.monotonic()

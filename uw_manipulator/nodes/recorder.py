@@ -15,7 +15,6 @@ import re
 import sys
 import time
 
-from rclpy.exceptions import InvalidHandle
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -23,6 +22,7 @@ from rosgraph_msgs.msg import Clock
 from uw_manipulator.bag import BagError, BagWriter, LogClock, cdr_stamp_ns, qos_yaml
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
                                           run_node)
+from uw_manipulator.nodes._spin import take_one
 from uw_manipulator.simulator import stamp_ns
 
 
@@ -50,7 +50,6 @@ class RecorderNode(SchemaNode):
             raise StartupError(f"bad regular expression: {exc}") from None
         self.explicit = {t for t in v["topics"] if t}
         self.subs = {}
-        self.sim_ns = None
         self.log_clock = LogClock(round(v["max_stamp_lead"] * 1e9))
         for entry in (e for e in v["subscribe_at_start"] if e):
             topic, sep, msgtype = entry.partition("=")
@@ -109,10 +108,9 @@ class RecorderNode(SchemaNode):
         def callback(data: bytes, info: dict, topic=topic):
             if is_clock:
                 tick = deserialize_message(data, Clock).clock
-                self.sim_ns = stamp_ns(tick)
                 self.set_sim_time(tick)
-                self.log_clock.tick(info["source_timestamp"], self.sim_ns)
-                now = self.sim_ns
+                now = stamp_ns(tick)
+                self.log_clock.tick(info["source_timestamp"], now)
             else:
                 # Ticks sent before this message are in our /clock queue by now (one host,
                 # in order): take them first, so the log time does not depend on who was first.
@@ -131,14 +129,8 @@ class RecorderNode(SchemaNode):
     def take_pending_ticks(self):
         """Record every /clock message already delivered to us."""
         sub = self.subs.get(CLOCK_TOPIC)
-        while sub is not None:
-            try:
-                taken = sub.handle.take_message(sub.msg_type, True)
-            except InvalidHandle:
-                return
-            if taken is None:
-                return
-            sub.callback(*taken)
+        while sub is not None and take_one(sub):
+            pass
 
     def flush(self):
         try:
@@ -154,12 +146,7 @@ class RecorderNode(SchemaNode):
         while again and time.monotonic() < end:
             again = False
             for sub in list(self.subs.values()):
-                try:
-                    taken = sub.handle.take_message(sub.msg_type, True)
-                except InvalidHandle:
-                    continue
-                if taken is not None:
-                    sub.callback(*taken)
+                if take_one(sub):
                     n += 1
                     again = True
         return n
