@@ -6,13 +6,17 @@ in a venv whose prefix is on ``AMENT_PREFIX_PATH``.  Editable installs copy no d
 regular install.
 """
 
+import runpy
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
-package_name = "uw_manipulator"
-EXECUTABLES = ["plant", "trajectory", "smc_controller", "fsmc_controller", "bsmc_controller",
-               "ctpd_controller", "recorder", "player"]
+# The names every layer shares, read without importing the package (its dependencies may not be
+# installed yet).
+NAMES = runpy.run_path(str(Path(__file__).resolve().parent / "uw_manipulator" / "names.py"))
+package_name = NAMES["PACKAGE"]
+EXECUTABLES = NAMES["EXECUTABLES"]
 
 setup(
     name=package_name,

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from uw_manipulator import config
 from uw_manipulator.bag import (BagWriter, LogClock, cdr_stamp_ns, decode_messages, has_summary,
                                 iter_messages, message_definition, read_run, repair)
-from uw_manipulator.launcher import graph_topics
+from uw_manipulator.names import graph_topics, topic_type_list
 from uw_manipulator.metrics import summarize
 from conftest import REPO
 
@@ -168,7 +168,7 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     finished: the nodes wait for its acknowledgements before they exit, and the recorder
     records its backlog before it closes the bag."""
     bag = tmp_path / "lag"
-    topics = "[" + ",".join(f"'{t}'" for t in graph_topics("fsmc")) + "]"
+    topics = "[" + ",".join(f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]"
     rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", f"subscribe_at_start:={topics}",
                      "-p", "discovery_period:=0.0")
     assert rec.wait_for("recording to", 60)
@@ -232,7 +232,7 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
     bag = tmp_path / "crash"
     rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "flush_period:=0.2",
                      "-p", "subscribe_at_start:=[" + ",".join(
-                         f"'{t}'" for t in graph_topics("fsmc")) + "]")
+                         f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]")
     assert rec.wait_for("recording to", 60)
     graph.node("trajectory")
     graph.node("fsmc_controller")
@@ -254,7 +254,7 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
 
 def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path):
     again = tmp_path / "again"
-    topics = "[" + ",".join(f"'{t}'" for t in graph_topics("fsmc")) + "]"
+    topics = "[" + ",".join(f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]"
     rec = graph.node("recorder", "-p", f"bag:={again}", "-p", f"subscribe_at_start:={topics}",
                      "-p", "discovery_period:=0.0")
     assert rec.wait_for("recording to", 60)

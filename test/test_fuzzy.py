@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from uw_manipulator.fuzzy import FuzzyEngine, FuzzySpec, PAPER_TABLE
+from uw_manipulator.fuzzy import HALF_HEIGHT_SIGMA, PAPER_TABLE, FuzzyEngine, FuzzySpec, gaussmf
 
 
 def _skfuzzy_outputs(engine, X):
@@ -70,3 +70,13 @@ def test_spec_validation():
         FuzzySpec(table=(("NB",) * 5,) * 4)
     with pytest.raises(ValueError, match="NM"):
         FuzzySpec.from_flat_table(["NM"] * 25)
+
+
+@pytest.mark.parametrize("points,sigma", [(201, HALF_HEIGHT_SIGMA), (51, 0.3), (1001, 0.05)])
+def test_membership_functions_are_skfuzzys_to_the_bit(points, sigma):
+    """The engine samples its sets without importing scikit-fuzzy, with the same bits."""
+    import skfuzzy
+
+    u = np.linspace(-1.0, 1.0, points)
+    for c in (-1.0, -0.5, 0.0, 0.5, 1.0):
+        np.testing.assert_array_equal(gaussmf(u, c, sigma), skfuzzy.gaussmf(u, c, sigma))

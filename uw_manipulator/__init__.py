@@ -5,7 +5,7 @@ They are loaded on first use (PEP 562), so importing a submodule, such as a node
 point, does not pull in scipy, scikit-fuzzy and numba first.
 """
 
-import importlib
+from uw_manipulator import _lazy
 
 __version__ = "0.1.0"
 
@@ -24,14 +24,4 @@ _EXPORTS = {
 __all__ = [*_EXPORTS, "__version__"]
 
 
-def __getattr__(name):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'uw_manipulator' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"uw_manipulator.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted([*globals(), *_EXPORTS])
+__getattr__, __dir__ = _lazy.exports(__name__, _EXPORTS, globals())

@@ -7,8 +7,7 @@ import signal
 import sys
 import time
 
-EXECUTABLES = ("plant", "trajectory", "smc_controller", "fsmc_controller", "bsmc_controller",
-               "ctpd_controller", "recorder", "player")
+from uw_manipulator.names import CONTROLLERS, EXECUTABLES
 
 
 def _raise_interrupt(signum, frame):
@@ -34,7 +33,7 @@ def cmd_simulate(args) -> int:
 
     files = config.load_yaml(_params_files(args.params))
     plant_p = config.node_params(files, "plant")
-    ctrl_p = config.node_params(files, config.CONTROLLER_NODES[args.controller])
+    ctrl_p = config.node_params(files, CONTROLLERS[args.controller])
     traj_p = config.node_params(files, "trajectory")
     duration = args.duration if args.duration is not None else plant_p["duration"]
     if not duration > 0:
@@ -94,11 +93,11 @@ def cmd_run(args) -> int:
     import tempfile
     from pathlib import Path
 
-    from uw_manipulator import config
+    from uw_manipulator import schema
     from uw_manipulator.launcher import run_graph
 
     files = _params_files(args.params)
-    plant_p = config.node_params(config.load_yaml(files), "plant")
+    plant_p = schema.node_params(schema.load_yaml(files), "plant")
     duration = args.duration if args.duration is not None else plant_p["duration"]
     if args.no_bag and args.bag:
         raise CliError("--bag and --no-bag exclude each other")
@@ -214,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sp = sub.add_parser("simulate", help="closed loop offline, without ROS (same core code)")
-    sp.add_argument("--controller", required=True, choices=("smc", "fsmc", "bsmc", "ctpd"))
+    sp.add_argument("--controller", required=True, choices=tuple(CONTROLLERS))
     sp.add_argument("--params", action="append", metavar="FILE",
                     help="ROS parameter YAML, repeatable, later files override (default: "
                          "the installed config/paper.yaml)")
@@ -230,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("run", help="start plant, trajectory, controller (and recorder) as "
                                     "processes and wait for the end")
-    sp.add_argument("--controller", required=True, choices=("smc", "fsmc", "bsmc", "ctpd"))
+    sp.add_argument("--controller", required=True, choices=tuple(CONTROLLERS))
     sp.add_argument("--params", action="append", metavar="FILE",
                     help="ROS parameter YAML for every node, repeatable (default: paper.yaml)")
     sp.add_argument("--bag", metavar="DIR", help="the new bag directory every topic is recorded "
@@ -293,7 +292,7 @@ def main(argv=None) -> int:
             print(f"uw-manipulator node: error: {exc}", file=sys.stderr)
             return 1
     from uw_manipulator.bag import BagError
-    from uw_manipulator.config import ParameterError
+    from uw_manipulator.schema import ParameterError
 
     # SIGTERM stops a graph as cleanly as Ctrl-C (and works where SIGINT is ignored, as in
     # background jobs).

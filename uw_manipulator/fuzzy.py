@@ -1,7 +1,8 @@
 """Mamdani fuzzy inference on (s, ṡ) for the FSMC switching term (MODEL.md, FSMC).
 
-Membership functions are sampled with scikit-fuzzy; evaluation runs a compiled copy of
-scikit-fuzzy's own pipeline, so :meth:`FuzzyEngine.evaluate` equals
+Membership functions are scikit-fuzzy's Gaussians (:func:`gaussmf`, the same formula as
+``skfuzzy.gaussmf``, so that a node need not import scikit-fuzzy and SciPy); evaluation runs a
+compiled copy of scikit-fuzzy's own pipeline, so :meth:`FuzzyEngine.evaluate` equals
 ``skfuzzy.control.ControlSystemSimulation`` on the same definition (see :meth:`to_skfuzzy`),
 at a small fraction of the cost.  An optional bilinear lookup surface trades exactness for speed.
 """
@@ -12,9 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import skfuzzy
-
-from uw_manipulator import _kernels as K
 
 SET_NAMES = ("NB", "NS", "ZO", "PS", "PB")
 #: σ such that neighbouring sets 0.5 apart cross at half height.
@@ -27,6 +25,12 @@ PAPER_TABLE = (
     ("NS", "ZO", "PS", "PB", "PB"),   # s = PS
     ("ZO", "PS", "PB", "PB", "PB"),   # s = PB
 )
+
+
+def gaussmf(x, mean: float, sigma: float) -> np.ndarray:
+    """Gaussian membership ``exp(-(x - mean)² / (2 σ²))``, written exactly as
+    ``skfuzzy.gaussmf`` writes it (same operations, same bits; tested)."""
+    return np.exp(-((x - mean) ** 2.) / (2 * sigma ** 2.))
 
 
 @dataclass(frozen=True)
@@ -93,9 +97,9 @@ class FuzzyEngine:
         self.spec = spec if spec is not None else FuzzySpec()
         s = self.spec
         self.universe = np.linspace(-1.0, 1.0, s.universe_points)
-        self.mf_input = np.array([skfuzzy.gaussmf(self.universe, c, s.sigma_input)
+        self.mf_input = np.array([gaussmf(self.universe, c, s.sigma_input)
                                   for c in s.centers])
-        self.mf_output = np.array([skfuzzy.gaussmf(self.universe, c, s.sigma_output)
+        self.mf_output = np.array([gaussmf(self.universe, c, s.sigma_output)
                                    for c in s.centers])
         self.table = np.array([[SET_NAMES.index(c) for c in row] for row in s.table],
                               dtype=np.int64)
@@ -106,6 +110,8 @@ class FuzzyEngine:
 
     def evaluate(self, s_norm: float, sdot_norm: float) -> float:
         """Crisp output τ_f ∈ [−1, 1] for normalised inputs (clipped to [−1, 1])."""
+        from uw_manipulator import _kernels as K    # numba only when inference runs
+
         return K.fuzzy_eval(self.universe, self.mf_input, self.mf_input, self.mf_output,
                             self.table, float(s_norm), float(sdot_norm))
 
@@ -113,6 +119,8 @@ class FuzzyEngine:
         """Bilinear interpolation of the precomputed control surface."""
         if self.surface.shape[0] < 3:
             raise RuntimeError("FuzzyEngine was built without lookup_points")
+        from uw_manipulator import _kernels as K
+
         return K.surface_eval(self.grid, self.surface, float(s_norm), float(sdot_norm))
 
     def control_surface(self, points: int = 101):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from uw_manipulator.config import CONTROLLER_NODES
+from uw_manipulator import names
 
 PROGRESS_RE = re.compile(r"progress t=([0-9.]+) s")
 
@@ -146,19 +146,6 @@ class RunOutcome:
     wall: float
 
 
-def graph_topics(controller: str) -> list[str]:
-    """Every topic the graph publishes, as ``topic=type`` for the recorder."""
-    node = CONTROLLER_NODES[controller]
-    return ["/clock=rosgraph_msgs/msg/Clock",
-            "/joint_states=sensor_msgs/msg/JointState",
-            "/reference_trajectory=trajectory_msgs/msg/JointTrajectory",
-            "/effort_controller/commands=std_msgs/msg/Float64MultiArray",
-            f"/{node}/internals=std_msgs/msg/Float64MultiArray",
-            "/plant/torque_breakdown=std_msgs/msg/Float64MultiArray",
-            "/plant/markers=visualization_msgs/msg/MarkerArray",
-            "/plant/stats=diagnostic_msgs/msg/DiagnosticStatus"]
-
-
 def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | None = None,
               duration: float | None = None, bag: Path | None = None,
               domain_id: int | None = None, progress=None, startup_timeout: float = 60.0,
@@ -168,9 +155,9 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     ``progress(t_sim)`` is called as the plant reports its simulation time.  The outcome's code
     is 0 when the plant finished and every node stopped cleanly.
     """
-    if controller not in CONTROLLER_NODES:
+    if controller not in names.CONTROLLERS:
         raise ValueError(f"unknown controller {controller!r}; expected one of "
-                         f"{', '.join(CONTROLLER_NODES)}")
+                         f"{', '.join(names.CONTROLLERS)}")
     files = []
     for f in params:
         files += ["--params-file", str(f)]
@@ -185,7 +172,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
         overlay["mode"] = mode
     if duration is not None:
         overlay["duration"] = float(duration)
-    ready = ["/trajectory/ready", f"/{CONTROLLER_NODES[controller]}/ready"]
+    ready = ["/trajectory/ready", f"/{names.CONTROLLERS[controller]}/ready"]
     if bag is not None:
         overlay["startup_subscribers"] = 2      # the controller and the recorder
         ready.append("/recorder/ready")
@@ -197,14 +184,14 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     message = ""
     try:
         if bag is not None:
+            topics = names.topic_type_list(names.graph_topics(controller))
             rec_args = [*files, "-p", f"bag:={bag}", "-p",
-                        "subscribe_at_start:=[" + ",".join(
-                            f"'{t}'" for t in graph_topics(controller)) + "]"]
+                        "subscribe_at_start:=[" + ",".join(f"'{t}'" for t in topics) + "]"]
             rec = graph.start("recorder", "recorder", rec_args)
             if not graph.wait_for_log(rec, r"recording to", startup_timeout):
                 raise _GraphError(rec, "the recorder did not start")
         graph.start("trajectory", "trajectory", files)
-        graph.start(CONTROLLER_NODES[controller], f"{controller}_controller", files)
+        graph.start(names.CONTROLLERS[controller], f"{controller}_controller", files)
         plant = graph.start("plant", "plant", [*files, *plant_p])
         pos = 0
         while plant.popen.poll() is None:

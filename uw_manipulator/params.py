@@ -8,8 +8,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from uw_manipulator import _kernels
-
 PAPER_AREA = 19.64e-4  # m², Table 2 of the paper (D = 0.05 m gives 19.635 cm²)
 
 
@@ -103,7 +101,9 @@ class ArmParams:
 
     def packed(self) -> np.ndarray:
         """Coefficient vector used by the compiled kernels (layout in ``_kernels``)."""
-        p = np.zeros(_kernels.N_PACKED)
+        from uw_manipulator._kernels import N_PACKED    # numba only once a model is built
+
+        p = np.zeros(N_PACKED)
         p[0], p[1], p[2], p[3] = self.l1, self.l2, self.m1, self.m2
         if self.added_mass:
             p[4] = self.cm * self.rho * math.pi * self.diameter1 ** 2 / 4.0

@@ -1,8 +1,8 @@
 """Offline closed-loop simulation with a fixed control period and zero-order hold.
 
-Time is kept in integer nanoseconds (``t_k = k·dt_ns``) and converted to seconds in one place,
-:func:`ns_to_s`, so that the ROS graph (whose stamps are integer nanoseconds) and this
-simulator evaluate the trajectory and controller at exactly the same floating-point times.
+Time is kept in integer nanoseconds (``t_k = k·dt_ns``, :mod:`uw_manipulator.simtime`), so that
+the ROS graph (whose stamps are integer nanoseconds) and this simulator evaluate the trajectory
+and controller at exactly the same floating-point times.
 """
 
 from __future__ import annotations
@@ -16,29 +16,10 @@ import numpy as np
 from uw_manipulator import _kernels as K
 from uw_manipulator.controllers import INTERNAL_NAMES, Controller
 from uw_manipulator.model import ArmModel
+from uw_manipulator.simtime import ns_to_s, period_ns, stamp_ns, steps_for  # noqa: F401
 from uw_manipulator.trajectories import Trajectory
 
 MAX_SUBSTEP = 0.25e-3  # s, default upper bound on the RK4 step
-
-
-def ns_to_s(t_ns: int) -> float:
-    """Integer nanoseconds to float seconds (the single conversion used everywhere)."""
-    return t_ns / 1e9
-
-
-def stamp_ns(stamp) -> int:
-    """A builtin_interfaces/Time (anything with ``sec`` and ``nanosec``) as integer ns."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def period_ns(dt: float) -> int:
-    """``dt`` (s) as whole nanoseconds; refuses periods that are not a whole number of ns."""
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be > 0 s (got {dt!r})")
-    n = round(dt * 1e9)
-    if n < 1 or abs(n - dt * 1e9) > 1e-6 * max(1.0, dt * 1e9):
-        raise ValueError(f"dt must be a whole number of nanoseconds (got {dt!r} s)")
-    return n
 
 
 def default_substeps(dt: float, max_substep: float = MAX_SUBSTEP) -> int:
@@ -237,8 +218,3 @@ def simulate(plant: ArmModel, controller: Controller, trajectory: Trajectory,
                            "source": "simulate"})
 
 
-def steps_for(duration: float, dt: float) -> int:
-    """Number of control updates in ``duration`` seconds."""
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be > 0 s (got {duration!r})")
-    return max(1, round(duration / dt))

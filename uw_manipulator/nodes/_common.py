@@ -20,14 +20,16 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
 
-from uw_manipulator import config
+from uw_manipulator import names
+from uw_manipulator import schema as config
 from uw_manipulator.nodes import _spin
 
-JOINT_NAMES = ("joint1", "joint2")
-CMD_TOPIC = "/effort_controller/commands"
-STATE_TOPIC = "/joint_states"
-REF_TOPIC = "/reference_trajectory"
-CLOCK_TOPIC = "/clock"
+# The names are spelled in uw_manipulator.names; these are the nodes' short forms.
+JOINT_NAMES = names.JOINT_NAMES
+CMD_TOPIC = names.COMMANDS
+STATE_TOPIC = names.JOINT_STATES
+REF_TOPIC = names.REFERENCE
+CLOCK_TOPIC = names.CLOCK
 
 #: Lockstep data topics: reliable and deep enough that no step is ever dropped.
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -79,7 +81,7 @@ def _from_ros(value):
 
 
 class SchemaNode(Node):
-    """A node whose parameters come from :data:`uw_manipulator.config.SCHEMAS`.
+    """A node whose parameters come from :data:`uw_manipulator.schema.SCHEMAS`.
 
     Overrides (``-p``, ``--params-file``) are validated with the schema's own messages before
     declaration, so a bad value stops the node with a line naming parameter, value and range.
@@ -240,10 +242,6 @@ class SchemaNode(Node):
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
         return self.create_timer(period, callback, clock=self._steady)
-
-
-def set_stamp(stamp, t_ns: int) -> None:
-    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
 
 
 def run_node(factory, args=None, name: str | None = None) -> int:

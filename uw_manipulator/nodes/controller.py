@@ -14,11 +14,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from uw_manipulator import config
+from uw_manipulator import config, names
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
                                           STATE_TOPIC, SchemaNode, StartupError, run_node)
-from uw_manipulator.simulator import stamp_ns
+from uw_manipulator.simtime import stamp_ns
 
 #: Unpaired states or references kept while waiting for their partner.
 MAX_PENDING = 1000
@@ -32,7 +32,7 @@ class ControllerNode(SchemaNode):
     """One controller of kind ``smc``, ``fsmc``, ``bsmc`` or ``ctpd`` as a ROS node."""
 
     def __init__(self, kind: str):
-        node_name = config.CONTROLLER_NODES[kind]
+        node_name = names.CONTROLLERS[kind]
         super().__init__(node_name)
         self.kind = kind
         try:
@@ -125,5 +125,5 @@ class ControllerNode(SchemaNode):
 
 def make_main(kind: str):
     def main(args=None):
-        return run_node(lambda: ControllerNode(kind), args, name=config.CONTROLLER_NODES[kind])
+        return run_node(lambda: ControllerNode(kind), args, name=names.CONTROLLERS[kind])
     return main

@@ -22,8 +22,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from uw_manipulator import config
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
                                           LATCHED_QOS, REF_TOPIC, STATE_TOPIC, NodeFinished,
-                                          SchemaNode, StartupError, run_node, set_stamp)
-from uw_manipulator.simulator import PlantStepper, steps_for
+                                          SchemaNode, StartupError, run_node)
+from uw_manipulator.simtime import set_stamp, steps_for
+from uw_manipulator.simulator import PlantStepper
 
 BREAKDOWN_ROWS = ("drag", "added_mass", "net_weight")
 LATENCY_WINDOW = 100000

@@ -16,8 +16,9 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
 from uw_manipulator.bag import BagError, bag_file, channel_info, iter_messages
+from uw_manipulator.simtime import set_stamp
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
-                                          run_node, set_stamp)
+                                          run_node)
 
 
 def _qos(offered: str) -> QoSProfile:

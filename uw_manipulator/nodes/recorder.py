@@ -23,7 +23,7 @@ from uw_manipulator.bag import BagError, BagWriter, LogClock, cdr_stamp_ns, qos_
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
                                           run_node)
 from uw_manipulator.nodes._spin import take_one
-from uw_manipulator.simulator import stamp_ns
+from uw_manipulator.simtime import stamp_ns
 
 
 #: Longest a stopping recorder spends recording what it had not taken yet (s).

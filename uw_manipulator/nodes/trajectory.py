@@ -16,8 +16,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import config
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
-                                          SchemaNode, StartupError, run_node, set_stamp)
-from uw_manipulator.simulator import ns_to_s, period_ns, stamp_ns
+                                          SchemaNode, StartupError, run_node)
+from uw_manipulator.simtime import ns_to_s, period_ns, set_stamp, stamp_ns
 
 
 class TrajectoryNode(SchemaNode):

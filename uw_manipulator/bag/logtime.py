@@ -1,0 +1,69 @@
+"""The recorder's timing rules: the sim time at which a recorded message is logged (no rclpy)."""
+
+from __future__ import annotations
+
+import struct
+from collections import deque
+
+
+def cdr_stamp_ns(data: bytes) -> int | None:
+    """The ``header.stamp`` (ns) of a serialized message whose first field is a
+    std_msgs/Header (also the ``clock`` of a rosgraph_msgs/Clock), read without decoding it."""
+    if len(data) < 12 or data[0] != 0:
+        return None
+    sec, nsec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class LogClock:
+    """Sim-time log times for a recorder that do not depend on the order of delivery.
+
+    A message is logged at the sim time at which it was *sent*: the tick of the latest
+    ``/clock`` whose DDS source timestamp is not after the message's (both are wall times of
+    the one host the graph runs on).  Taking ``/clock`` and the other topics as they come would
+    log a command at its own step or the next one, depending on which of the two the recorder
+    happened to take first.  In lockstep every message the plant sends, and every reply to it,
+    is then logged at the step it belongs to, on every rerun.  A message stamped ahead of that
+    time by at most ``max_stamp_lead_ns`` (a reference the trajectory sends ``lookahead``
+    steps early, which races the plant's next tick) is logged at its stamp.
+
+    Parameters
+    ----------
+    max_stamp_lead_ns : int
+        Largest lead of a header stamp over the time of sending that is taken as the log time
+        (ns); 0 never uses stamps.
+    history : int
+        Ticks remembered; a message sent before the oldest of them is logged at that one.
+
+    Notes
+    -----
+    A message can reach the recorder before a tick sent earlier (the plant writes /clock to the
+    trajectory before the recorder, and the trajectory answers at once): then it is looked up
+    among older ticks.  Only references are sent in reaction to /clock alone, and their stamp
+    puts them right.
+    """
+
+    def __init__(self, max_stamp_lead_ns: int = 1_000_000_000, history: int = 100_000):
+        self.max_stamp_lead_ns = int(max_stamp_lead_ns)
+        self._ticks: deque[tuple[int, int]] = deque(maxlen=history)
+
+    def tick(self, source_ns: int, tick_ns: int) -> None:
+        """Note a ``/clock`` message: sent at wall time ``source_ns``, for sim time ``tick_ns``."""
+        self._ticks.append((int(source_ns), int(tick_ns)))
+
+    def sent_time(self, source_ns: int) -> int | None:
+        """Sim time (ns) at which a message sent at wall time ``source_ns`` was sent: the tick of
+        the latest /clock sent before it; ``None`` before any tick is known."""
+        if not self._ticks:
+            return None
+        for src, tick in reversed(self._ticks):     # the match is almost always the last one
+            if src <= source_ns:
+                return tick
+        return self._ticks[0][1]
+
+    def log_time(self, sent_ns: int, stamp_ns: int | None = None) -> int:
+        """Log time (ns) of a message sent at sim time ``sent_ns`` with header stamp
+        ``stamp_ns`` (``None``: no header)."""
+        if stamp_ns is not None and 0 < stamp_ns - sent_ns <= self.max_stamp_lead_ns:
+            return stamp_ns
+        return sent_ns

@@ -1,0 +1,401 @@
+"""The parameter schema shared by the ROS nodes and the offline command line.
+
+Each node's parameters are declared once, in :data:`SCHEMAS`, with default, description, unit,
+range and whether a change at runtime is safe.  The nodes declare ROS parameters from these
+entries (``--help`` prints them); ``uw-manipulator simulate``, ``sweep`` and ``tune`` read the same
+ROS parameter YAML through :func:`load_yaml` and :func:`node_params`.  No numba, rclpy or
+scikit-fuzzy here: the command line validates parameters without loading the numerical core.
+The core objects are built from validated values by :mod:`uw_manipulator.config`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import yaml
+
+from uw_manipulator import names
+from uw_manipulator.fuzzy import HALF_HEIGHT_SIGMA, PAPER_TABLE, SET_NAMES
+from uw_manipulator.params import PAPER_AREA, ArmParams
+
+
+class ParameterError(ValueError):
+    """A parameter value outside what is allowed; the message names parameter, value, range."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter.
+
+    ``default`` fixes the type (bool, int, float, str, list of float, list of str).  ``lo``/``hi``
+    bound numbers (each element for arrays); ``length`` or ``multiple_of`` constrain arrays;
+    ``choices`` constrain strings; ``runtime`` marks changes that are safe while running.
+    """
+
+    name: str
+    default: object
+    description: str
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple | None = None
+    length: int | None = None
+    multiple_of: int | None = None
+    runtime: bool = False
+
+    @property
+    def kind(self) -> str:
+        d = self.default
+        if isinstance(d, bool):
+            return "bool"
+        if isinstance(d, int):
+            return "int"
+        if isinstance(d, float):
+            return "double"
+        if isinstance(d, str):
+            return "string"
+        if isinstance(d, (list, tuple)) and d and isinstance(d[0], str):
+            return "string_array"
+        return "double_array"
+
+    def allowed(self) -> str:
+        """Human-readable statement of what is allowed."""
+        parts = []
+        if self.choices:
+            parts.append("one of " + ", ".join(repr(c) for c in self.choices))
+        if self.lo is not None or self.hi is not None:
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            parts.append(f"{'(' if self.lo_open else '['}{lo}, {hi}]")
+        if self.length is not None:
+            parts.append(f"exactly {self.length} values")
+        if self.multiple_of is not None:
+            parts.append(f"a multiple of {self.multiple_of} values")
+        if not parts:
+            parts.append(f"a {self.kind}")
+        return "; ".join(parts) + (f" ({self.unit})" if self.unit else "")
+
+    def check(self, value):
+        """Return the value normalised to the declared type, or raise :class:`ParameterError`."""
+        def fail():
+            raise ParameterError(f"parameter '{self.name}' = {value!r} is not allowed: "
+                                 f"expected {self.allowed()}")
+        kind = self.kind
+        if kind == "bool":
+            if not isinstance(value, bool):
+                fail()
+            return value
+        if kind == "string":
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                fail()
+            return value
+        if kind == "string_array":
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                fail()
+            self._check_len(value, fail)
+            if self.choices and any(v not in self.choices for v in value):
+                fail()
+            return list(value)
+        if kind in ("int", "double"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                fail()
+            if kind == "int" and not float(value).is_integer():
+                fail()
+            self._check_num(value, fail)
+            return int(value) if kind == "int" else float(value)
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or
+                                                       not isinstance(v, (int, float))
+                                                       for v in value):
+            fail()
+        self._check_len(value, fail)
+        for v in value:
+            self._check_num(v, fail)
+        return [float(v) for v in value]
+
+    def _check_len(self, value, fail):
+        if self.length is not None and len(value) != self.length:
+            fail()
+        if self.multiple_of is not None and len(value) % self.multiple_of:
+            fail()
+
+    def _check_num(self, v, fail):
+        if math.isnan(v) or math.isinf(v):
+            fail()
+        if self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo)):
+            fail()
+        if self.hi is not None and v > self.hi:
+            fail()
+
+
+def _arm_params(prefix: str, runtime: bool = False) -> list[Param]:
+    """Physical parameters of an arm (the plant's, or a controller's nominal model)."""
+    a = ArmParams()
+    p = prefix
+    return [
+        Param(p + "m1", a.m1, "point mass at the end of link 1", "kg", 0, 1e4, True),
+        Param(p + "m2", a.m2, "point mass at the end of link 2", "kg", 0, 1e4, True),
+        Param(p + "l1", a.l1, "length of link 1", "m", 0, 100, True),
+        Param(p + "l2", a.l2, "length of link 2", "m", 0, 100, True),
+        Param(p + "diameter1", a.diameter1, "diameter of link 1 (drag, added mass)", "m", 0, 10,
+              True),
+        Param(p + "diameter2", a.diameter2, "diameter of link 2 (drag, added mass)", "m", 0, 10,
+              True),
+        Param(p + "area1", PAPER_AREA, "cross-section of link 1 for its displaced volume; "
+              "0 means pi*diameter1^2/4", "m^2", 0, 100),
+        Param(p + "area2", PAPER_AREA, "cross-section of link 2 for its displaced volume; "
+              "0 means pi*diameter2^2/4", "m^2", 0, 100),
+        Param(p + "rho", a.rho, "water density", "kg/m^3", 0, 1e5),
+        Param(p + "cd", a.cd, "Morison drag coefficient", "", 0, 100),
+        Param(p + "cm", a.cm, "added-mass coefficient", "", 0, 100),
+        Param(p + "g", a.g, "gravitational acceleration", "m/s^2", 0, 100),
+        Param(p + "drag", True, "include Morison drag"),
+        Param(p + "added_mass", True, "include added mass"),
+        Param(p + "buoyancy", True, "include buoyancy (net weight m - rho V)"),
+        Param(p + "gravity", True, "include gravity"),
+        Param(p + "current", [0.0, 0.0], "uniform water velocity (w_x, w_y)", "m/s", -100, 100,
+              length=2),
+    ]
+
+
+_DT = Param("dt", 1e-3, "control period and plant step T_s", "s", 0, 1.0, True)
+
+PLANT = [
+    _DT,
+    Param("substeps", 0, "RK4 substeps per step; 0 picks the fewest with substep <= 0.25 ms",
+          "", 0, 100000),
+    Param("duration", 10.0, "simulated time after which the plant stops; 0 runs forever", "s",
+          0, 1e7),
+    Param("mode", "lockstep", "lockstep: wait for one command per state; realtime: step on a "
+          "wall timer with the last command held", choices=("lockstep", "realtime")),
+    Param("command_timeout", 5.0, "lockstep: wall time to wait for a command before failing",
+          "s", 0, 3600, True),
+    Param("startup_timeout", 60.0, "wall time to wait for controller and subscribers at start",
+          "s", 0, 3600, True),
+    Param("startup_subscribers", 1, "lockstep: number of /joint_states subscriptions to wait "
+          "for before the first step (controller, plus recorder when recording)", "", 1, 100),
+    Param("wait_for", [""], "lockstep: latched std_msgs/Bool ready topics (published by the "
+          "trajectory, controller and recorder nodes as ~/ready) to wait for before the "
+          "first step; [''] waits only for the graph to look complete"),
+    Param("initial_position", [0.0, 0.0], "initial joint angles", "rad", -100, 100, length=2),
+    Param("initial_velocity", [0.0, 0.0], "initial joint rates", "rad/s", -1e4, 1e4, length=2),
+    *_arm_params(""),
+    Param("disturbance", [], "external torque terms, 4 numbers each: joint (1|2), amplitude "
+          "N·m, omega rad/s, phase rad; tau_d = sum a*sin(omega t + phase)", "", -1e9, 1e9,
+          multiple_of=4),
+    Param("max_command", 1e6, "commands with any |tau| above this are rejected", "N·m", 0, 1e12,
+          True, runtime=True),
+    Param("on_bad_command", "hold", "torque after a rejected command: hold the last valid one "
+          "or apply zero", choices=("hold", "zero"), runtime=True),
+    Param("publish_breakdown", True, "publish drag, added-mass and net-weight torques on ~/"),
+    Param("publish_markers", True, "publish a visualization_msgs/MarkerArray of the arm"),
+    Param("marker_period", 0.02, "sim time between two marker publications; 0: every step",
+          "s", 0, 3600),
+    Param("stats_period", 1.0, "wall time between two ~/stats publications and progress "
+          "lines; 0: only at the end", "s", 0, 3600),
+]
+
+TRAJECTORY = [
+    _DT,
+    Param("lookahead", 1, "also publish the references of this many following steps "
+          "(t_k + j·dt) on each /clock tick, so the controller has its reference before the "
+          "state arrives and the trajectory is off the lockstep critical path; 0: only t_k",
+          "", 0, 100),
+    Param("preset", "section42", "section41 / section42 (the paper's), or sinusoid, constant, "
+          "quintic built from the parameters below",
+          choices=("section41", "section42", "sinusoid", "constant", "quintic")),
+    Param("joint1_terms", [1.0, 1.0, 0.0], "sinusoid: (amplitude rad, omega rad/s, phase rad) "
+          "triples for joint 1", "", -1e6, 1e6, multiple_of=3),
+    Param("joint2_terms", [1.0, 1.0, 0.0], "sinusoid: triples for joint 2", "", -1e6, 1e6,
+          multiple_of=3),
+    Param("offset", [0.0, 0.0], "sinusoid: constant part per joint", "rad", -100, 100, length=2),
+    Param("hold_position", [0.0, 0.0], "constant: pose to hold", "rad", -100, 100, length=2),
+    Param("start", [0.0, 0.0], "quintic: start pose", "rad", -100, 100, length=2),
+    Param("goal", [1.0, 1.0], "quintic: goal pose", "rad", -100, 100, length=2),
+    Param("t_start", 0.0, "quintic: start time of the move", "s", 0, 1e7),
+    Param("move_duration", 2.0, "quintic: duration of the move", "s", 0, 1e7, True),
+]
+
+_GAINS = [
+    _DT,
+    Param("kp", [50.0, 50.0], "sliding surface proportional gain per joint", "1/s", 0, 1e9,
+          True, length=2, runtime=True),
+    Param("ki", [20.0, 20.0], "sliding surface integral gain per joint", "1/s^2", 0, 1e9,
+          length=2, runtime=True),
+    Param("kd", [5.0, 5.0], "sliding surface derivative gain per joint", "", 0, 1e9, True,
+          length=2, runtime=True),
+]
+_COMMON = [
+    Param("tau_max", [0.0, 0.0], "torque limit per joint; 0 means none", "N·m", 0, 1e12,
+          length=2, runtime=True),
+    Param("use_nominal_model", True, "include the model term (tau_eq) from the nominal model"),
+    *_arm_params("nominal."),
+]
+
+SMC_CONTROLLER = [*_GAINS, Param("epsilon", [3500.0, 2500.0], "switching gain eps_sw per joint",
+                                 "N·m", 0, 1e12, length=2, runtime=True), *_COMMON]
+BSMC_CONTROLLER = [*_GAINS, Param("epsilon", [3500.0, 2500.0], "switching gain per joint",
+                                  "N·m", 0, 1e12, length=2, runtime=True),
+                   Param("boundary_layer", [200.0, 200.0], "boundary-layer width phi per "
+                         "joint", "", 0, 1e12, True, length=2, runtime=True), *_COMMON]
+FSMC_CONTROLLER = [
+    *_GAINS,
+    Param("epsilon", [1000.0, 750.0], "fuzzy output gain eps_f per joint", "N·m", 0, 1e12,
+          length=2, runtime=True),
+    Param("s_scale", [30.0, 30.0], "normalisation S_s of s per joint", "", 0, 1e12, True,
+          length=2, runtime=True),
+    Param("sdot_scale", [1e5, 1e5], "normalisation S_sdot of ds/dt per joint", "1/s", 0, 1e15,
+          True, length=2, runtime=True),
+    Param("fuzzy.universe_points", 201, "samples of the universe [-1, 1]", "", 3, 100001),
+    Param("fuzzy.sigma_input", HALF_HEIGHT_SIGMA, "width of the input Gaussian sets", "", 0,
+          100, True),
+    Param("fuzzy.sigma_output", HALF_HEIGHT_SIGMA, "width of the output Gaussian sets", "", 0,
+          100, True),
+    Param("fuzzy.rules", [c for row in PAPER_TABLE for c in row], "25 output sets, rows s = "
+          "NB..PB, columns sdot = NB..PB", choices=SET_NAMES, length=25),
+    Param("fuzzy.lookup_points", 0, "0: exact inference; n > 2: bilinear lookup surface of n x n",
+          "", 0, 5001),
+    *_COMMON,
+]
+CTPD_CONTROLLER = [
+    _DT,
+    Param("kp", [100.0, 100.0], "position gain per joint", "1/s^2", 0, 1e9, length=2,
+          runtime=True),
+    Param("kv", [20.0, 20.0], "velocity gain per joint", "1/s", 0, 1e9, length=2, runtime=True),
+    *_COMMON,
+]
+
+RECORDER = [
+    Param("bag", "", "bag directory to create; empty: uw_bag_<date>_<time> in the working "
+          "directory"),
+    Param("topics", [""], "topics to record; [''] records every topic"),
+    Param("regex", "", "record topics whose name matches this regular expression"),
+    Param("exclude", "^/(rosout|parameter_events)$", "do not record topics matching this"),
+    Param("subscribe_at_start", [""], "topic=type pairs to subscribe to before they are "
+          "discovered, so that no early message is lost"),
+    Param("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none")),
+    Param("chunk_size", 262144, "bytes per MCAP chunk", "B", 1024, 2**30),
+    Param("flush_period", 1.0, "wall time between chunk flushes (data safe after kill -9); "
+          "0: only when a chunk is full", "s", 0, 3600),
+    Param("discovery_period", 0.2, "wall time between looks for new topics; 0: only the "
+          "topics subscribed at start", "s", 0, 3600),
+    Param("min_free_mb", 64, "refuse to start with less free disk space", "MiB", 0, 2**20),
+    Param("max_stamp_lead", 1.0, "a message whose header stamp is at most this far after its "
+          "sim time of sending is logged at its stamp (references sent ahead); 0: never",
+          "s", 0, 3600),
+]
+
+PLAYER = [
+    Param("bag", "", "bag directory (or .mcap file) to replay"),
+    Param("rate", 1.0, "playback speed factor", "", 0, 1e6, True),
+    Param("loop", False, "start again at the end"),
+    Param("topics", [""], "topics to replay; [''] replays all"),
+    Param("start", 0.0, "skip this much of the bag", "s", 0, 1e9),
+    Param("publish_clock", True, "publish /clock from the bag's /clock messages (or log "
+          "times)"),
+    Param("startup_delay", 0.5, "wall time to let subscribers connect before playing", "s", 0,
+          3600),
+    Param("wait_for_subscribers", 0, "before playing, wait until every topic has this many "
+          "subscribers (at most startup_timeout)", "", 0, 1000),
+    Param("startup_timeout", 30.0, "longest wait for subscribers", "s", 0, 3600),
+]
+
+SCHEMAS = {
+    "plant": PLANT,
+    "trajectory": TRAJECTORY,
+    "smc_controller": SMC_CONTROLLER,
+    "fsmc_controller": FSMC_CONTROLLER,
+    "bsmc_controller": BSMC_CONTROLLER,
+    "ctpd_controller": CTPD_CONTROLLER,
+    "recorder": RECORDER,
+    "player": PLAYER,
+}
+#: Controller kind -> node name (spelled once, in :mod:`uw_manipulator.names`).
+CONTROLLER_NODES = names.CONTROLLERS
+
+
+def schema(node: str) -> dict[str, Param]:
+    return {p.name: p for p in SCHEMAS[node]}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + str(k)] = v
+    return out
+
+
+def _matches(pattern: str, node: str) -> bool:
+    """ROS parameter-file node keys: exact name, '/name', or wildcards '/**', '/*'."""
+    pat = pattern.lstrip("/")
+    if pat in ("**", "*"):
+        return True
+    rx = "^" + re.escape(pat).replace(r"\*\*", ".*").replace(r"\*", "[^/]*") + "$"
+    return re.match(rx, node) is not None
+
+
+def load_yaml(paths) -> dict[str, dict]:
+    """Read ROS 2 parameter files; returns ``{key: {param: value}}`` in file order, flattened."""
+    merged: dict[str, dict] = {}
+    for path in paths:
+        with open(path) as fh:
+            doc = yaml.safe_load(fh) or {}
+        if not isinstance(doc, dict):
+            raise ParameterError(f"{path}: not a ROS parameter file (top level is not a map)")
+        for key, body in doc.items():
+            if not isinstance(body, dict) or "ros__parameters" not in body:
+                raise ParameterError(f"{path}: section '{key}' has no ros__parameters")
+            merged.setdefault(str(key), {}).update(_flatten(body["ros__parameters"] or {}))
+    return merged
+
+
+def node_params(files: dict[str, dict], node: str, overrides: dict | None = None,
+                strict: bool = True) -> dict:
+    """Validated parameters of ``node``: defaults, then matching file sections, then overrides.
+
+    Unknown names in the node's own section are an error when ``strict`` (wildcard sections may
+    hold parameters meant for other nodes, such as ``use_sim_time``).
+    """
+    spec = schema(node)
+    values = {name: p.default for name, p in spec.items()}
+    for key, body in files.items():
+        if not _matches(key, node):
+            continue
+        for name, v in body.items():
+            if name in spec:
+                values[name] = v
+            elif strict and key.lstrip("/") == node and name != "use_sim_time":
+                raise ParameterError(f"parameter '{name}' is not a parameter of {node}; known: "
+                                     f"{', '.join(sorted(spec))}")
+    values.update(overrides or {})
+    return {name: spec[name].check(v) for name, v in values.items()}
+
+
+def schema_markdown() -> str:
+    """Parameter tables of every node (the README's parameter section is made with this)."""
+    out = []
+    for node, params in SCHEMAS.items():
+        out.append(f"#### `{node}`\n\n| parameter | default | allowed | runtime | meaning |\n"
+                   "|---|---|---|---|---|")
+        for p in params:
+            default = p.default
+            if isinstance(default, float):
+                default = f"{default:g}"
+            if node.endswith("controller") and p.name.startswith("nominal."):
+                continue
+            out.append(f"| `{p.name}` | `{default}` | {p.allowed()} | "
+                       f"{'yes' if p.runtime else 'no'} | {p.description} |")
+        if node.endswith("controller"):
+            out.append("| `nominal.*` | as the plant's | as the plant's | no | the controller's "
+                       "nominal model: every arm parameter of the plant, prefixed `nominal.` |")
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(schema_markdown())
