@@ -94,8 +94,7 @@ def graph_topics(controller: str, namespace: str = "/") -> list[tuple[str, str]]
             (resolve(INTERNALS, namespace, node), ARRAY_TYPE),
             (resolve(TORQUE_BREAKDOWN, namespace, PLANT), ARRAY_TYPE),
             (resolve(MARKERS, namespace, PLANT), MARKERS_TYPE),
-            (resolve(STATS, namespace, PLANT), DIAGNOSTIC_TYPE),
-            (resolve(FINISHED, namespace, PLANT), BOOL_TYPE)]
+            (resolve(STATS, namespace, PLANT), DIAGNOSTIC_TYPE)]
 
 
 def topic_type_list(pairs) -> list[str]:
