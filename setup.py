@@ -2,15 +2,21 @@
 
 The node executables are launcher scripts installed as data files to ``lib/uw_manipulator/``:
 unlike ``setup.cfg`` script dirs, data files are honoured by pip too, so ``ros2 run`` finds them
-in a venv whose prefix is on ``AMENT_PREFIX_PATH``.  Editable installs copy no data files: use a
-regular install.
+in a venv whose prefix is on ``AMENT_PREFIX_PATH``, and they run with the installing interpreter
+(see :class:`InstallData`).  Editable installs copy no data files: use a regular install.
 """
 
 import runpy
+import sys
 from glob import glob
 from pathlib import Path
 
 from setuptools import find_packages, setup
+
+try:
+    from setuptools.command.install_data import install_data
+except ImportError:             # setuptools < 69
+    from distutils.command.install_data import install_data
 
 # The names every layer shares, read without importing the package (its dependencies may not be
 # installed yet).
@@ -18,8 +24,34 @@ NAMES = runpy.run_path(str(Path(__file__).resolve().parent / "uw_manipulator" / 
 package_name = NAMES["PACKAGE"]
 EXECUTABLES = NAMES["EXECUTABLES"]
 
+
+
+class InstallData(install_data):
+    """Data files, and the interpreter in the node launchers' first line.
+
+    The launchers in ``lib/uw_manipulator`` start with a ``/bin/sh`` preamble that runs the
+    Python of the prefix they are installed in (what a wheel installed by pip needs: pip copies
+    data files as they are).  An install that runs this very code in its target interpreter
+    (``setup.py install``, as colcon does) writes that interpreter into the first line instead,
+    as pip and colcon do for console scripts.
+    """
+
+    def run(self):
+        super().run()
+        if "bdist_wheel" in self.distribution.command_obj:
+            return                  # building a wheel: the target interpreter is not known
+        for out in self.get_outputs():
+            path = Path(out)
+            if path.parent.name == package_name and path.parent.parent.name == "lib":
+                lines = path.read_text().splitlines(keepends=True)
+                if lines and lines[0].startswith("#!/bin/sh"):
+                    lines[0] = f"#!{sys.executable}\n"
+                    path.write_text("".join(lines))
+
+
 setup(
     name=package_name,
+    cmdclass={"install_data": InstallData},
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*", "bench"]),
     data_files=[

@@ -1,6 +1,8 @@
-"""Graph benchmarks: DDS round trip, lockstep floor and real-time factor, recorder throughput.
+"""Graph benchmarks: DDS round trip, lockstep floor and real-time factor, recorded vs unrecorded
+speed, recorder throughput.
 
-Run: ``python bench/bench_graph.py`` (about 2 min; prints a Markdown table).  Every process
+Run: ``python bench/bench_graph.py [--only dds floor rtf recorder]`` (a few minutes; prints a
+Markdown table).  Every process
 it starts runs in its own ROS domain and process group and is ended by its id.
 """
 
@@ -13,8 +15,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-import yaml
 
 from uw_manipulator.bag import BagWriter
 from uw_manipulator.launcher import node_command, node_env, run_graph
@@ -89,53 +89,71 @@ def lockstep_floor(order: str, steps=10000) -> dict:
             p.wait(20)
 
 
-def lockstep(kind: str, tmp: Path, duration=10.0, record=False) -> dict:
-    run_dir = tmp / f"rtf_{kind}_{'bag' if record else 'nobag'}"
-    out = run_graph(kind, [str(config_file("paper.yaml"))], run_dir, duration=duration,
-                    domain_id=DOMAIN, bag=run_dir / "bag" if record else None)
+def lockstep(kind: str, tmp: Path, duration=10.0, record=False, fast=False) -> dict:
+    """One lockstep run through ``run_graph``; real-time factor and cycle from the plant's last
+    ``~/stats`` (seen by a :class:`RunMonitor`, as ``uw-manipulator run`` sees them)."""
+    from uw_manipulator.nodes.monitor import RunMonitor
+
+    files = [str(config_file("paper.yaml"))] + ([str(config_file("fast.yaml"))] if fast else [])
+    run_dir = tmp / f"rtf_{kind}_{'bag' if record else 'nobag'}_{'fast' if fast else '1ms'}"
+    last = {}
+    out = run_graph(kind, files, run_dir, duration=duration, domain_id=DOMAIN,
+                    bag=run_dir / "bag" if record else None,
+                    monitor=lambda g: RunMonitor(last.update, DOMAIN))
     if out.code:
         raise RuntimeError(out.message)
-    text = (run_dir / "plant.log").read_text()
-    m = re.search(r"steps=(\d+), sim_time_s=([0-9.]+), wall_time_s=([0-9.]+)", text)
-    steps, sim, wall = int(m.group(1)), float(m.group(2)), float(m.group(3))
-    return {"rtf": sim / wall, "cycle_us": wall / steps * 1e6}
+    steps, sim, wall = int(last["steps"]), float(last["sim_time_s"]), float(last["wall_time_s"])
+    return {"rtf": sim / wall, "cycle_us": wall / steps * 1e6, "wall": out.wall,
+            "plant_done": out.plant_done, "all_done": out.all_done}
 
 
 BLASTER = """
 import sys, time, rclpy
+from rclpy.duration import Duration
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 from uw_manipulator.nodes._common import DATA_QOS
-n, size = int(sys.argv[1]), int(sys.argv[2])
+n, size, rate = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 rclpy.init(); node = rclpy.create_node('blaster')
 pub = node.create_publisher(Float64MultiArray, '/blast', DATA_QOS)
-while pub.get_subscription_count() < 1: time.sleep(0.05)
-time.sleep(1.0)
-msg = Float64MultiArray(data=[0.5] * size)
+while pub.get_subscription_count() < 1:
+    rclpy.spin_once(node, timeout_sec=0.01)
+data = serialize_message(Float64MultiArray(data=[0.5] * size))
+t0 = time.perf_counter()
 for i in range(n):
-    pub.publish(msg)
-time.sleep(2.0)
+    if rate > 0:
+        while time.perf_counter() - t0 < i / rate:
+            pass
+    pub.publish(data)
+sent = time.perf_counter() - t0
+pub.wait_for_all_acked(Duration(seconds=30))
+print(f"sent {n} in {sent:.3f} s")
 """
 
 
-def recorder_throughput(tmp: Path, compression: str, n=20000, size=16) -> tuple:
+def recorder_throughput(tmp: Path, compression: str, n=20000, size=16, rate=0.0) -> dict:
+    """A publisher sends ``n`` messages of ``8 size + 8`` bytes at ``rate`` msg/s (0: as fast
+    as it can) to a recorder; what reached the bag, what was lost, at which rate."""
+    from uw_manipulator.bag import iter_messages, read_metadata
+
     env = node_env(DOMAIN)
-    bag = tmp / f"blast_{compression}_{size}"
+    bag = tmp / f"blast_{compression}_{size}_{int(rate)}"
     rec = subprocess.Popen(node_command("recorder", [
-        "-p", f"bag:={bag}", "-p", f"compression:={compression}",
+        "-p", f"bag:={bag}", "-p", f"compression:={compression}", "-p", "discovery_period:=0.0",
         "-p", "subscribe_at_start:=['/blast=std_msgs/msg/Float64MultiArray']"]),
         env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        subprocess.run([sys.executable, "-c", BLASTER, str(n), str(size)], env=env, timeout=300)
+        out = subprocess.run([sys.executable, "-c", BLASTER, str(n), str(size), str(rate)],
+                             env=env, timeout=300, capture_output=True, text=True)
+        sent_s = float(out.stdout.split()[3])
     finally:
         os.killpg(rec.pid, signal.SIGINT)
-        rec.wait(30)
-    from uw_manipulator.bag import iter_messages
-    times = [t for _, _, t, _ in iter_messages(bag)]
-    span = (times[-1] - times[0]) / 1e9
-    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    mb = (n * (8 * size + 8)) / 1e6
-    size_on_disk = (bag / f"{bag.name}_0.mcap").stat().st_size
-    return meta["message_count"], len(times) / span, mb / span, size_on_disk
+        rec.wait(60)
+    recorded = sum(1 for _ in iter_messages(bag, ["/blast"]))
+    lost = int(read_metadata(bag)["custom_data"]["lost_messages_total"])
+    return {"recorded": recorded, "lost": lost, "sent_rate": n / sent_s,
+            "mb_s": recorded * (8 * size + 8) / 1e6 / sent_s,
+            "file_mb": (bag / f"{bag.name}_0.mcap").stat().st_size / 1e6}
 
 
 def writer_only(tmp: Path, compression: str, n=200000, size=16) -> tuple:
@@ -152,42 +170,65 @@ def writer_only(tmp: Path, compression: str, n=200000, size=16) -> tuple:
     return n / dt, n * len(data) / dt / 1e6
 
 
-def main():
+def main(argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--only", nargs="+", default=["dds", "floor", "rtf", "recorder"],
+                    choices=["dds", "floor", "rtf", "recorder"])
+    args = ap.parse_args(argv)
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; domain {DOMAIN}")
-    udp = udp_round_trip_us()
-    rtt_ex, cpu_ex = round_trip_us("rclpy")
-    rtt, cpu = round_trip_us("waitloop")
     print("\n| measure | value |\n|---|---|")
-    print(f"| UDP round trip between two Python processes (the OS floor) | {udp:.0f} µs |")
-    print(f"| DDS round trip between two rclpy processes, rclpy.spin (Fast DDS, reliable) | "
-          f"{rtt_ex:.0f} µs ({cpu_ex:.0f} µs CPU in the sender) |")
-    print(f"| DDS round trip between two rclpy processes, WaitLoop (what the nodes use) | "
-          f"{rtt:.0f} µs ({cpu:.0f} µs CPU in the sender) |")
-    for order in ("clock-first", "state-first"):
-        r = lockstep_floor(order)
-        print(f"| lockstep message pattern with no work in the nodes ({order}, "
-              f"bench/lockstep_floor.py): real-time factor | {r['rtf']:.2f} "
-              f"(cycle {r['cycle_us']:.0f} µs = {r['cycle_us'] / rtt:.1f} round trips) |")
+    rtt = None
+    if "dds" in args.only or "floor" in args.only:
+        udp = udp_round_trip_us()
+        rtt_ex, cpu_ex = round_trip_us("rclpy")
+        rtt, cpu = round_trip_us("waitloop")
+        print(f"| UDP round trip between two Python processes (the OS floor) | {udp:.0f} µs |")
+        print(f"| DDS round trip between two rclpy processes, rclpy.spin (Fast DDS, reliable) | "
+              f"{rtt_ex:.0f} µs ({cpu_ex:.0f} µs CPU in the sender) |")
+        print(f"| DDS round trip between two rclpy processes, WaitLoop (what the nodes use) | "
+              f"{rtt:.0f} µs ({cpu:.0f} µs CPU in the sender) |", flush=True)
+    if "floor" in args.only:
+        for order in ("clock-first", "state-first"):
+            r = lockstep_floor(order)
+            print(f"| lockstep message pattern with no work in the nodes ({order}, "
+                  f"bench/lockstep_floor.py): real-time factor | {r['rtf']:.2f} "
+                  f"(cycle {r['cycle_us']:.0f} µs = {r['cycle_us'] / rtt:.1f} round trips) |",
+                  flush=True)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        for kind in ("smc", "fsmc", "bsmc", "ctpd"):
-            r = lockstep(kind, tmp)
-            print(f"| lockstep {kind.upper()}, dt = 1 ms, 10 s: real-time factor | {r['rtf']:.2f} "
-                  f"(cycle {r['cycle_us']:.0f} µs = {r['cycle_us'] / rtt:.1f} round trips) |")
-        r = lockstep("fsmc", tmp, record=True)
-        print(f"| lockstep FSMC with the recorder | {r['rtf']:.2f} "
-              f"(cycle {r['cycle_us']:.0f} µs) |")
-        for comp in ("none", "lz4", "zstd"):
-            rate, mbs = writer_only(tmp, comp)
-            print(f"| bag writer alone, {comp}, 144 B messages | {rate:,.0f} msg/s, "
-                  f"{mbs:.1f} MB/s |")
-        for comp in ("none", "zstd"):
-            for size in (16, 1250):
-                count, rate, mbs, fsize = recorder_throughput(tmp, comp, size=size,
-                                                              n=20000 if size < 100 else 5000)
-                print(f"| recorder via raw subscription, {comp}, {8 * size + 8} B messages | "
-                      f"{rate:,.0f} msg/s, {mbs:.1f} MB/s, {count} recorded, file "
-                      f"{fsize / 1e6:.2f} MB |")
+        if "rtf" in args.only:
+            for kind in ("smc", "fsmc", "bsmc", "ctpd"):
+                r = lockstep(kind, tmp)
+                print(f"| lockstep {kind.upper()}, dt = 1 ms, 10 s: real-time factor | "
+                      f"{r['rtf']:.2f} (cycle {r['cycle_us']:.0f} µs) |", flush=True)
+            for fast, dur in ((False, 10.0), (True, 2.0)):
+                label = "0.1 ms" if fast else "1 ms"
+                free = lockstep("fsmc", tmp, duration=dur, fast=fast)
+                rec = lockstep("fsmc", tmp, duration=dur, fast=fast, record=True)
+                print(f"| lockstep FSMC, dt = {label}, {dur:g} s: unrecorded / recorded | "
+                      f"{free['rtf']:.3f} / {rec['rtf']:.3f} (recorded at "
+                      f"{rec['rtf'] / free['rtf']:.2f}× the unrecorded speed; cycle "
+                      f"{free['cycle_us']:.0f} / {rec['cycle_us']:.0f} µs) |", flush=True)
+                print(f"| ... whole run, start to every process gone: unrecorded / recorded | "
+                      f"{free['wall']:.1f} / {rec['wall']:.1f} s (all gone "
+                      f"{free['all_done'] - free['plant_done']:.2f} / "
+                      f"{rec['all_done'] - rec['plant_done']:.2f} s after the plant) |",
+                      flush=True)
+        if "recorder" in args.only:
+            for comp in ("none", "zstd"):
+                rate, mbs = writer_only(tmp, comp)
+                print(f"| bag writer alone, {comp}, 144 B messages | {rate:,.0f} msg/s, "
+                      f"{mbs:.1f} MB/s |", flush=True)
+            for size, n, rates in ((16, 60000, (10000, 20000, 30000, 40000, 0)),
+                                   (1250, 10000, (5000, 0))):
+                for rate in rates:
+                    r = recorder_throughput(tmp, "zstd", n=n, size=size, rate=rate)
+                    what = f"paced at {rate:,} msg/s" if rate else "as fast as it can"
+                    print(f"| recorder, zstd, {8 * size + 8} B messages, publisher {what} | "
+                          f"{r['sent_rate']:,.0f} msg/s sent ({r['mb_s']:.1f} MB/s recorded): "
+                          f"{r['recorded']} recorded, {r['lost']} lost |", flush=True)
 
 
 if __name__ == "__main__":

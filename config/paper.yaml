@@ -1,12 +1,13 @@
 # The paper's Section 4.2 study (Huang & Wang 2023) as ROS 2 parameters; values as in
 # ../shared/docs/MODEL.md.  Read by every node (ros2 run ... --ros-args --params-file) and by
-# `uw-manipulator simulate/run --params`.
+# `uw-manipulator simulate/run --params`.  Sections are keyed `/**/<node>` (the node of that name
+# in any namespace), so the file also serves a graph pushed into a namespace (`-r __ns:=/arm1`).
 /**:
   ros__parameters:
     use_sim_time: true
     dt: 0.001              # control period T_s and plant step, s
 
-plant:
+/**/plant:
   ros__parameters:
     duration: 10.0         # s
     substeps: 0            # 0: fewest RK4 substeps with substep <= 0.25 ms (4 at 1 ms)
@@ -30,11 +31,11 @@ plant:
     buoyancy: true
     gravity: true
 
-trajectory:
+/**/trajectory:
   ros__parameters:
     preset: section42      # theta_d1 = theta_d2 = 3 cos t + 2 sin 2t
 
-smc_controller:
+/**/smc_controller:
   ros__parameters:
     kp: [50.0, 50.0]
     ki: [20.0, 20.0]
@@ -42,7 +43,7 @@ smc_controller:
     epsilon: [3500.0, 2500.0]
     use_nominal_model: true    # full nominal model (equal to the plant)
 
-fsmc_controller:
+/**/fsmc_controller:
   ros__parameters:
     kp: [50.0, 50.0]
     ki: [20.0, 20.0]
@@ -52,7 +53,7 @@ fsmc_controller:
     sdot_scale: [100000.0, 100000.0]   # S_sdot
     use_nominal_model: true
 
-bsmc_controller:
+/**/bsmc_controller:
   ros__parameters:
     kp: [50.0, 50.0]
     ki: [20.0, 20.0]
@@ -60,7 +61,7 @@ bsmc_controller:
     epsilon: [3500.0, 2500.0]
     boundary_layer: [200.0, 200.0]
 
-ctpd_controller:
+/**/ctpd_controller:
   ros__parameters:
     kp: [100.0, 100.0]
     kv: [20.0, 20.0]

@@ -1,5 +1,5 @@
 # Plant overlay for Section 4.1: drag=true, added_mass=true, buoyancy=true (gravity on).
-plant:
+/**/plant:
   ros__parameters:
     drag: true
     added_mass: true

@@ -1,5 +1,5 @@
 # Plant overlay for Section 4.1: drag=false, added_mass=false, buoyancy=true (gravity on).
-plant:
+/**/plant:
   ros__parameters:
     drag: false
     added_mass: false

@@ -1,11 +1,11 @@
 # Overlay for Section 4.1 (effect of each hydrodynamic term).  Use after paper.yaml, with one of
 # the plant_*.yaml overlays.  A computed-torque PD designed on the rigid arm in air tracks
 # theta_d1 = 2 sin 3t + 3 cos t, theta_d2 = -sin 2t - 2 cos t.
-trajectory:
+/**/trajectory:
   ros__parameters:
     preset: section41
 
-ctpd_controller:
+/**/ctpd_controller:
   ros__parameters:
     kp: [100.0, 100.0]
     kv: [20.0, 20.0]

@@ -1,13 +1,16 @@
 """Plant, trajectory and one controller (and optionally the recorder) for ``ros2 launch``.
 
     ros2 launch uw_manipulator uw_manipulator.launch.py controller:=fsmc
-    ros2 launch uw_manipulator uw_manipulator.launch.py controller:=smc \\
+    ros2 launch uw_manipulator uw_manipulator.launch.py controller:=smc duration:=2.0 \\
         params_file:=/path/to/my.yaml record:=true bag:=/tmp/smc_run
 
-``uw-manipulator run`` does the same where ros2 launch is not installed.
+The same graph as ``uw-manipulator run`` (both are built by ``uw_manipulator.graphspec``): the
+arguments reach the nodes they are for through a per-run parameter file keyed by node name, and
+the launch ends by itself, exit 0, once the plant has finished its run (every node exits 0).
 """
 
 import os
+import tempfile
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
@@ -15,58 +18,63 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-CONTROLLERS = ("smc", "fsmc", "bsmc", "ctpd")
+from uw_manipulator import graphspec, names
+
+
+def _truthy(text: str) -> bool:
+    return text.strip().lower() in ("1", "true", "yes", "on")
+
+
+def plan(args: dict) -> list[tuple[str, str, str, list[str]]]:
+    """The graph the launch arguments ``args`` ask for: ``(node, executable, namespace,
+    parameter files)`` in start order (the per-run overlay written to a temporary file)."""
+    controller = args["controller"]
+    if controller not in names.CONTROLLERS:
+        raise RuntimeError(f"controller:={controller} is not one of "
+                           f"{', '.join(names.CONTROLLERS)}")
+    mode = args["mode"]
+    if mode not in ("", "lockstep", "realtime"):
+        raise RuntimeError(f"mode:={mode} is not one of lockstep, realtime")
+    duration = args["duration"]
+    try:
+        duration = float(duration) if duration else None
+    except ValueError:
+        raise RuntimeError(f"duration:={duration} is not a number of seconds") from None
+    record = _truthy(args["record"])
+    namespace = args["namespace"] or "/"
+    overlay = graphspec.overlay(controller, mode=mode or None, duration=duration,
+                                bag=args["bag"] if record else None, namespace=namespace)
+    overlay_file = str(graphspec.write_overlay(
+        os.path.join(tempfile.mkdtemp(prefix="uw_manipulator_launch_"), "overrides.yaml"),
+        overlay))
+    return [(name, exe, namespace,
+             [args["params_file"]] + ([overlay_file] if name in overlay else []))
+            for name, exe in graphspec.graph_nodes(controller, record)]
 
 
 def _nodes(context):
-    controller = LaunchConfiguration("controller").perform(context)
-    if controller not in CONTROLLERS:
-        raise RuntimeError(f"controller:={controller} is not one of {', '.join(CONTROLLERS)}")
-    params = LaunchConfiguration("params_file").perform(context)
-    record = LaunchConfiguration("record").perform(context).lower() in ("1", "true", "yes")
-    ctrl_node = f"{controller}_controller"
-    ready = ["/trajectory/ready", f"/{ctrl_node}/ready"] + (["/recorder/ready"] if record
-                                                             else [])
-    plant_overrides = {"mode": LaunchConfiguration("mode").perform(context),
-                       "wait_for": ready, "startup_subscribers": 2 if record else 1}
-    duration = LaunchConfiguration("duration").perform(context)
-    if duration:
-        plant_overrides["duration"] = float(duration)
-    nodes = [
-        Node(package="uw_manipulator", executable="trajectory", name="trajectory",
-             parameters=[params], output="screen"),
-        Node(package="uw_manipulator", executable=ctrl_node, name=ctrl_node,
-             parameters=[params], output="screen"),
-        Node(package="uw_manipulator", executable="plant", name="plant",
-             parameters=[params, plant_overrides], output="screen"),
-    ]
-    if record:
-        topics = ["/clock=rosgraph_msgs/msg/Clock", "/joint_states=sensor_msgs/msg/JointState",
-                  "/reference_trajectory=trajectory_msgs/msg/JointTrajectory",
-                  "/effort_controller/commands=std_msgs/msg/Float64MultiArray",
-                  f"/{ctrl_node}/internals=std_msgs/msg/Float64MultiArray",
-                  "/plant/torque_breakdown=std_msgs/msg/Float64MultiArray"]
-        nodes.insert(0, Node(package="uw_manipulator", executable="recorder", name="recorder",
-                             parameters=[params, {"bag": LaunchConfiguration("bag"),
-                                                  "subscribe_at_start": topics}],
-                             output="screen"))
-    return nodes
+    args = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    return [Node(package=names.PACKAGE, executable=exe, name=name, namespace=namespace,
+                 parameters=files, output="screen")
+            for name, exe, namespace, files in plan(args)]
+
+
+#: Launch arguments: name -> (default, description); params_file's default is paper.yaml.
+ARGUMENTS = {
+    "controller": ("fsmc", ", ".join(names.CONTROLLERS)),
+    "params_file": (None, "ROS parameter YAML for every node"),
+    "mode": ("", "plant mode: lockstep or realtime (default: from params_file)"),
+    "duration": ("", "simulated time in s (default: from params_file)"),
+    "record": ("false", "also start the recorder"),
+    "bag": ("uw_bag", "bag directory"),
+    "namespace": ("/", "namespace of the graph's nodes and topics (/clock stays global)"),
+}
 
 
 def generate_launch_description():
-    default_params = os.path.join(get_package_share_directory("uw_manipulator"), "config",
-                                  "paper.yaml")
-    return LaunchDescription([
-        DeclareLaunchArgument("controller", default_value="fsmc",
-                              description="smc, fsmc, bsmc or ctpd"),
-        DeclareLaunchArgument("params_file", default_value=default_params,
-                              description="ROS parameter YAML for every node"),
-        DeclareLaunchArgument("mode", default_value="lockstep",
-                              description="plant mode: lockstep or realtime"),
-        DeclareLaunchArgument("duration", default_value="",
-                              description="simulated time in s (default: from params_file)"),
-        DeclareLaunchArgument("record", default_value="false",
-                              description="also start the recorder"),
-        DeclareLaunchArgument("bag", default_value="uw_bag", description="bag directory"),
-        OpaqueFunction(function=_nodes),
-    ])
+    paper = os.path.join(get_package_share_directory(names.PACKAGE), "config", "paper.yaml")
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=paper if default is None else default,
+                               description=desc)
+         for name, (default, desc) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])

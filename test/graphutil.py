@@ -48,6 +48,16 @@ def next_domain() -> int:
     return next(_DOMAINS)
 
 
+def wait_until(cond, timeout: float = 60.0, poll: float = 0.005) -> bool:
+    """Poll ``cond()`` until it holds (True) or ``timeout`` s pass (False)."""
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() >= end:
+            return False
+        time.sleep(poll)
+    return True
+
+
 def graph_env(domain: int) -> dict:
     env = dict(os.environ)
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
@@ -90,6 +100,7 @@ class GraphHarness:
         self.domain = next_domain()
         self.env = graph_env(self.domain)
         self.procs: list[Proc] = []
+        self.probes: list[RosProbe] = []
 
     def node(self, exe: str, *ros_args: str, name: str | None = None, cmd=None) -> Proc:
         log = self.tmp / f"{name or exe}-{len(self.procs)}.log"
@@ -114,7 +125,15 @@ class GraphHarness:
             out, err = p.communicate()
         return subprocess.CompletedProcess(p.args, p.returncode, out, err)
 
+    def probe(self, name: str = "probe") -> RosProbe:
+        """A :class:`RosProbe` on this harness's domain, closed by :meth:`cleanup`."""
+        p = RosProbe(self.domain, name)
+        self.probes.append(p)
+        return p
+
     def cleanup(self) -> None:
+        for p in self.probes:
+            p.close()
         for proc in self.procs:
             if proc.popen.poll() is None:
                 try:
@@ -122,3 +141,58 @@ class GraphHarness:
                 except ProcessLookupError:
                     pass
             proc.popen.wait()
+
+
+class RosProbe:
+    """An rclpy node of the test's own, in its own context on a graph's domain: waits for
+    messages and latched flags (the events graph tests synchronise on), and publishes."""
+
+    def __init__(self, domain: int, name: str = "probe"):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list] = {}
+
+    def subscribe(self, topic: str, msg_type, qos=None, latched: bool = False):
+        """Keep every message of ``topic`` in :attr:`received` [topic]."""
+        from uw_manipulator.nodes._common import DATA_QOS, LATCHED_QOS
+
+        got = self.received.setdefault(topic, [])
+        return self.node.create_subscription(msg_type, topic, got.append,
+                                             qos or (LATCHED_QOS if latched else DATA_QOS))
+
+    def spin_until(self, cond, timeout: float = 60.0) -> bool:
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() >= end:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def wait_for_messages(self, topic: str, msg_type, count: int = 1,
+                          timeout: float = 60.0, latched: bool = False) -> list:
+        """Subscribe (once) to ``topic`` and wait until ``count`` messages have arrived."""
+        if topic not in self.received:
+            self.subscribe(topic, msg_type, latched=latched)
+        ok = self.spin_until(lambda: len(self.received[topic]) >= count, timeout)
+        assert ok, f"{len(self.received[topic])} of {count} messages on {topic} in {timeout} s"
+        return self.received[topic]
+
+    def wait_ready(self, topic: str, timeout: float = 60.0) -> None:
+        """Wait for a node's latched ``~/ready`` flag (``/recorder/ready`` ...)."""
+        from std_msgs.msg import Bool
+
+        self.wait_for_messages(topic, Bool, 1, timeout, latched=True)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

@@ -3,7 +3,6 @@ record → replay → record, and the report."""
 
 import json
 import signal
-import time
 
 import numpy as np
 import pytest
@@ -15,7 +14,8 @@ from sensor_msgs.msg import JointState
 
 from uw_manipulator import config
 from uw_manipulator.bag import (BagWriter, LogClock, cdr_stamp_ns, decode_messages, has_summary,
-                                iter_messages, message_definition, read_run, repair)
+                                iter_messages, message_definition, read_metadata, read_run,
+                                repair)
 from uw_manipulator.names import graph_topics, topic_type_list
 from uw_manipulator.metrics import summarize
 from conftest import REPO
@@ -164,34 +164,30 @@ def test_rerun_logs_every_message_at_the_same_time(graph, recorded, tmp_path):
 
 
 def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
-    """The recorder is frozen (SIGSTOP) for the whole run and thawed once the plant has
-    finished: the nodes wait for its acknowledgements before they exit, and the recorder
-    records its backlog before it closes the bag."""
+    """The recorder is frozen (SIGSTOP) from the first step and thawed once the plant has
+    announced the end of the run: the nodes wait for its acknowledgements before they exit,
+    the recorder records its backlog, and every node still exits 0 by itself."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    from test_graph import hand_made_graph
+
     bag = tmp_path / "lag"
-    topics = "[" + ",".join(f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]"
-    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", f"subscribe_at_start:={topics}",
-                     "-p", "discovery_period:=0.0")
-    assert rec.wait_for("recording to", 60)
-    others = [graph.node("trajectory"), graph.node("fsmc_controller")]
-    plant = graph.node("plant", "-p", "duration:=0.3", "-p", "startup_subscribers:=2", "-p",
-                       "wait_for:=['/recorder/ready','/trajectory/ready','/fsmc_controller/ready']")
-    assert plant.wait_for("graph complete", 60), plant.text()
-    rec.signal(signal.SIGSTOP)
+    procs = hand_made_graph(graph, tmp_path, duration=0.3, bag=bag)
+    probe = graph.probe()
+    probe.wait_for_messages("/joint_states", JointState)
+    procs["recorder"].signal(signal.SIGSTOP)
     try:
-        assert plant.wait_for("finished: mode=lockstep, steps=300", 60), plant.text()
+        probe.wait_for_messages("/plant/finished", Bool, latched=True)
     finally:
-        rec.signal(signal.SIGCONT)
-    assert plant.wait(30) == 0, plant.text()
-    for p in others:                # as `uw-manipulator run` does: the recorder last
-        p.signal(signal.SIGINT)
-    for p in others:
-        assert p.wait(30) == 0, p.text()
-    rec.signal(signal.SIGINT)
-    assert rec.wait(30) == 0, rec.text()
+        procs["recorder"].signal(signal.SIGCONT)
+    for name, p in procs.items():
+        assert p.wait(60) == 0, f"{name}: {p.text()}"
     counts = {}
     for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
         counts[topic] = counts.get(topic, 0) + 1
     assert counts == {t: expected_count(t, 300) for t in LOCKSTEP_TOPICS}
+    assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
 
 
 def test_definitions_are_full_and_parse():
@@ -229,18 +225,15 @@ def test_rosbags_yields_every_message_with_published_values(recorded):
 
 
 def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
+    from graphutil import wait_until
+    from test_graph import hand_made_graph
+
     bag = tmp_path / "crash"
-    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "flush_period:=0.2",
-                     "-p", "subscribe_at_start:=[" + ",".join(
-                         f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]")
-    assert rec.wait_for("recording to", 60)
-    graph.node("trajectory")
-    graph.node("fsmc_controller")
-    plant = graph.node("plant", "-p", "duration:=0.0", "-p", "startup_subscribers:=2",
-                       "-p", "wait_for:=['/recorder/ready','/trajectory/ready',"
-                             "'/fsmc_controller/ready']")
-    assert plant.wait_for("graph complete", 60)
-    time.sleep(2.0)
+    procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=bag)
+    rec = procs["recorder"]
+    # flush_period (1 s) puts the chunks on disk: wait until some of them are there.
+    assert wait_until(lambda: (bag / "crash_0.mcap").exists()
+                      and sum(1 for _ in iter_messages(bag)) > 100, timeout=60), rec.text()
     rec.signal(signal.SIGKILL)
     rec.wait(10)
     assert not has_summary(bag)
@@ -253,14 +246,14 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
 
 
 def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path):
+    """The player waits for the recorder on every topic, and for its acknowledgements before it
+    exits: then all that was replayed is in the recorder, which records it when stopped."""
     again = tmp_path / "again"
     topics = "[" + ",".join(f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]"
     rec = graph.node("recorder", "-p", f"bag:={again}", "-p", f"subscribe_at_start:={topics}",
-                     "-p", "discovery_period:=0.0")
-    assert rec.wait_for("recording to", 60)
+                     "-p", "discovery_period:=0.0", "-p", "stop_with_plant:=false")
     r = graph.cli("replay", str(recorded), "--rate", "4", "--wait-for-subscribers", "1")
     assert r.returncode == 0, r.stdout + r.stderr
-    time.sleep(1.0)
     rec.signal(signal.SIGINT)
     assert rec.wait(30) == 0
     first = {}
@@ -297,37 +290,28 @@ def test_decode_matches_rosbags_for_markers(recorded):
 
 def test_recorder_picks_up_topics_that_appear_late(graph, tmp_path):
     """No topic given: the recorder finds /reference_trajectory once the trajectory starts."""
-    import rclpy
-    from rclpy.context import Context
     from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
 
     from uw_manipulator.nodes._common import DATA_QOS
 
     bag = tmp_path / "late"
     rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "regex:=^/reference",
                      "-p", "discovery_period:=0.1")
-    assert rec.wait_for("recording to", 60)
-    time.sleep(1.0)
+    probe = graph.probe()
     graph.node("trajectory")
-    assert rec.wait_for(r"subscribed to /reference_trajectory", 60)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=graph.domain)
-    node = rclpy.create_node("ticker", context=ctx)
-    try:
-        pub = node.create_publisher(Clock, "/clock", DATA_QOS)
-        end = time.monotonic() + 30
-        while pub.get_subscription_count() < 1 and time.monotonic() < end:
-            time.sleep(0.05)
-        time.sleep(1.0)
-        for k in range(50):
-            msg = Clock()
-            msg.clock.nanosec = k * 1_000_000      # the trajectory's dt apart
-            pub.publish(msg)
-            time.sleep(0.01)
-        time.sleep(1.0)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
+    probe.subscribe("/reference_trajectory", JointTrajectory)
+    # The recorder's subscription and ours: the trajectory has both readers in the graph.
+    assert probe.spin_until(
+        lambda: probe.node.count_subscribers("/reference_trajectory") >= 2, 60), rec.text()
+    pub = probe.node.create_publisher(Clock, "/clock", DATA_QOS)
+    assert probe.spin_until(lambda: pub.get_subscription_count() >= 1, 60)
+    probe.wait_ready("/trajectory/ready")
+    for k in range(50):
+        msg = Clock()
+        msg.clock.nanosec = k * 1_000_000      # the trajectory's dt apart
+        pub.publish(msg)
+    probe.wait_for_messages("/reference_trajectory", JointTrajectory, 50 + LOOKAHEAD)
     rec.signal(signal.SIGINT)
     assert rec.wait(30) == 0
     topics = [t for t, _, _, _ in iter_messages(bag)]

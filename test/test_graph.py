@@ -1,13 +1,25 @@
-"""The ROS 2 graph with real node processes (launch_testing style, pytest)."""
+"""The ROS 2 graph with real node processes (launch_testing style, pytest).
 
+Every test waits on events (messages, latched flags, exit codes), each process is ended by its
+id at the end (graphutil.GraphHarness), and each test has its own ROS domain.
+"""
+
+import json
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
 
-from uw_manipulator import config
-from uw_manipulator.bag import read_run
 from conftest import REPO
+from graphutil import Proc, wait_until
+from uw_manipulator import config, graphspec
+from uw_manipulator.bag import read_metadata, read_run
+from uw_manipulator.launcher import graph_processes
 from uw_manipulator.simulator import simulate
 
 PAPER = str(REPO / "config" / "paper.yaml")
@@ -23,7 +35,28 @@ def offline(kind, files, duration):
         duration=duration, substeps=pp["substeps"] or None, x0=config.initial_state(pp))
 
 
-@pytest.mark.parametrize("kind,files,duration", [("fsmc", [PAPER], 2.0),
+def assert_equal_runs(got, want):
+    assert len(got.t) == len(want.t)
+    for name in ("t", "q", "dq", "qd", "dqd", "ddqd", "tau"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    for name in ("s", "sdot", "tau_eq", "tau_sw"):
+        np.testing.assert_array_equal(got.internals[name], want.internals[name], err_msg=name)
+
+
+def hand_made_graph(graph, tmp_path, kind="fsmc", duration=0.3, bag=None, plant=()):
+    """Trajectory, controller, plant (and recorder) started one by one, as a user would with
+    ``ros2 run``, with the per-run overlay ``uw-manipulator run`` writes."""
+    ov = graphspec.overlay(kind, duration=duration, bag=bag)
+    overlay = graphspec.write_overlay(tmp_path / f"overlay_{len(graph.procs)}.yaml", ov)
+    procs = {}
+    for name, exe in graphspec.graph_nodes(kind, record=bag is not None):
+        own = ["--params-file", str(overlay)] if name in ov else []
+        extra = list(plant) if name == "plant" else []
+        procs[name] = graph.node(exe, "--params-file", PAPER, *own, *extra)
+    return procs
+
+
+@pytest.mark.parametrize("kind,files,duration", [("fsmc", [PAPER], 1.0),
                                                  ("smc", [PAPER, FAST], 0.2)])
 def test_lockstep_equals_offline_bit_for_bit(graph, tmp_path, kind, files, duration):
     bag = tmp_path / "bag"
@@ -33,11 +66,9 @@ def test_lockstep_equals_offline_bit_for_bit(graph, tmp_path, kind, files, durat
     r = graph.cli(*args)
     assert r.returncode == 0, r.stdout + r.stderr
     got, want = read_run(bag), offline(kind, files, duration)
-    assert len(got.t) == len(want.t) == round(duration / want.meta["dt"])
-    for name in ("t", "q", "dq", "qd", "dqd", "ddqd", "tau"):
-        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
-    for name in ("s", "sdot", "tau_eq", "tau_sw"):
-        np.testing.assert_array_equal(got.internals[name], want.internals[name], err_msg=name)
+    assert len(want.t) == round(duration / want.meta["dt"])
+    assert_equal_runs(got, want)
+    assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
 
 
 @pytest.mark.parametrize("kind", ["smc", "fsmc", "bsmc", "ctpd"])
@@ -46,10 +77,26 @@ def test_each_controller_swaps_in(graph, tmp_path, kind):
     r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.3",
                   cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "finished" in r.stdout
+    assert "finished: 300 steps" in r.stdout
     bags = list((tmp_path / "runs").glob(f"{kind}_*/metadata.yaml"))
     assert len(bags) == 1
     assert len(read_run(bags[0].parent).t) == 300
+
+
+def test_a_finished_run_ends_every_node_by_itself(graph, tmp_path):
+    """INTERFACES: a run that reaches the plant's duration ends in order, no signal needed:
+    the plant announces it on plant/finished, every node exits 0, the bag is complete."""
+    bag = tmp_path / "bag"
+    procs = hand_made_graph(graph, tmp_path, duration=0.3, bag=bag)
+    for name, p in procs.items():
+        assert p.wait(120) == 0, f"{name}: {p.text()}"
+    assert "the plant finished its run" in procs["fsmc_controller"].text()
+    meta = read_metadata(bag)
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["topics_with_message_count"]}
+    assert counts["/joint_states"] == counts["/effort_controller/commands"] == 300
+    assert counts["/plant/finished"] == 1
+    assert meta["custom_data"]["lost_messages_total"] == "0"
 
 
 @pytest.mark.parametrize("exe,arg,words", [
@@ -99,7 +146,7 @@ def test_controller_stops_replying_ends_plant_within_timeout(graph):
     graph.node("trajectory")
     plant = graph.node("plant", "-p", "command_timeout:=1.0", "-p", "duration:=0.0",
                        "-p", "publish_markers:=false")
-    assert plant.wait_for("graph complete", 60)
+    graph.probe().wait_for_messages("/joint_states", JointState)
     ctrl.signal(signal.SIGKILL)
     assert plant.wait(30) == 1
     assert "within command_timeout=1.0 s" in plant.text()
@@ -114,17 +161,79 @@ def test_second_controller_ends_plant_with_error(graph):
     assert "2 publishers on /effort_controller/commands" in plant.text()
 
 
+def test_a_second_graph_on_the_domain_is_refused_not_mixed_in(graph, tmp_path):
+    """A plant started by hand beside a running graph ends with exit 1 naming the other
+    plant; the graph that was there first goes on, and its recorder marks the bag."""
+    bag = tmp_path / "bag"
+    procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=bag)
+    probe = graph.probe()
+    probe.wait_for_messages("/joint_states", JointState)
+    intruder = graph.node("plant", "-p", "duration:=0.0")
+    assert intruder.wait(60) == 1
+    text = intruder.text()
+    assert ("/plant also publishes /clock" in text or "/plant also publishes /joint_states"
+            in text) and "another graph shares ROS_DOMAIN_ID" in text, text
+    n = len(probe.received["/joint_states"])
+    probe.wait_for_messages("/joint_states", JointState, n + 100)   # still stepping
+    for p in procs.values():
+        p.signal(signal.SIGINT)
+    for name, p in procs.items():
+        assert p.wait(60) == 0, f"{name}: {p.text()}"
+
+
+def test_the_recorder_marks_a_bag_with_two_sources_of_clock(graph, tmp_path):
+    from rosgraph_msgs.msg import Clock
+
+    from uw_manipulator.nodes._common import DATA_QOS
+
+    bag = tmp_path / "mixed"
+    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "discovery_period:=0.05",
+                     "-p", "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock']")
+    probes = [graph.probe("one"), graph.probe("two")]
+    pubs = [p.node.create_publisher(Clock, "/clock", DATA_QOS) for p in probes]
+    assert probes[0].spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), 60)
+    for k, pub in enumerate(pubs):
+        pub.publish(Clock(clock=Time(sec=k)))
+    probes[0].wait_ready("/recorder/ready")
+    # The recorder looks at the graph every 50 ms; its stats count what it has recorded.
+    from diagnostic_msgs.msg import DiagnosticStatus
+    probes[0].wait_for_messages("/recorder/stats", DiagnosticStatus)
+    rec.signal(signal.SIGINT)
+    assert rec.wait(60) == 0, rec.text()
+    assert "WARNING: several publishers on /clock" in rec.text(), rec.text()
+    assert json.loads(read_metadata(bag)["custom_data"]["mixed_sources"])["/clock"] == [
+        "/one", "/two"]
+
+
+def test_a_controller_fed_by_two_plants_stops(graph):
+    """States from two publishers: the controller says so and ends with exit 1."""
+    from uw_manipulator.nodes._common import DATA_QOS
+
+    probe = graph.probe()
+    pubs = [rclpy_node.create_publisher(JointState, "/joint_states", DATA_QOS)
+            for rclpy_node in (probe.node, graph.probe("second").node)]
+    ctrl = graph.node("fsmc_controller")
+    assert probe.spin_until(lambda: ctrl.popen.poll() is not None, 60)
+    assert ctrl.wait() == 1 and "states from 2 publishers on /joint_states" in ctrl.text()
+    del pubs
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signals_end_every_node_with_0(graph, tmp_path, sig):
-    procs = [graph.node("trajectory"), graph.node("fsmc_controller"),
-             graph.node("recorder", "-p", f"bag:={tmp_path / 'b'}"),
-             graph.node("plant", "-p", "duration:=0.0")]
-    assert procs[-1].wait_for("graph complete", 60)
-    for p in procs:
+    procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=tmp_path / "b")
+    graph.probe().wait_for_messages("/joint_states", JointState)
+    for p in procs.values():
         p.signal(sig)
-    for p in procs:
-        assert p.wait(30) == 0, p.text()
+    for name, p in procs.items():
+        assert p.wait(30) == 0, f"{name}: {p.text()}"
     assert (tmp_path / "b" / "metadata.yaml").exists()
+
+
+def _handlers_installed(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` catches ``signum`` (/proc/PID/status SigCgt)."""
+    line = [ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+            if ln.startswith("SigCgt:")][0]
+    return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
 
 
 @pytest.mark.parametrize("entry", ["launcher", "cli"])
@@ -132,108 +241,82 @@ def test_signals_end_every_node_with_0(graph, tmp_path, sig):
 def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig, entry):
     """The nodes' entry point makes a stop that lands before the node runs exit 0 too, both
     as the launcher (and lib/uw_manipulator/<exe>) start a node and as `uw-manipulator node`."""
-    import sys
-    import time
-    from pathlib import Path
-
     cmd = [sys.executable, "-m", "uw_manipulator.cli", "node", "fsmc_controller"] \
         if entry == "cli" else None
     p = graph.node("fsmc_controller", cmd=cmd)
-    status = Path(f"/proc/{p.popen.pid}/status")
-
-    def caught(signum):
-        line = [ln for ln in status.read_text().splitlines() if ln.startswith("SigCgt:")][0]
-        return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
-    # Python catches SIGINT once the interpreter is up; 0.1 s later the bootstrap has long set
-    # its handlers while the node's imports (numba, scipy, rclpy: about a second) still run.
-    end = time.monotonic() + 30
-    while not caught(signal.SIGINT) and time.monotonic() < end:
-        time.sleep(0.002)
-    time.sleep(0.1)
+    # Python itself catches SIGINT from the start; SIGTERM only once the entry point has taken
+    # both over.  From then until the node runs, the imports (numba, rclpy) take a second.
+    ready = wait_until(
+        lambda: p.popen.poll() is not None or _handlers_installed(p.popen.pid, signal.SIGTERM),
+        timeout=30)
+    assert ready and p.popen.poll() is None, p.text()
     assert "controller" not in p.text()          # it has not started its node
     p.signal(sig)
     assert p.wait(30) == 0, p.text()
 
 
 def test_realtime_mode_runs_and_reports(graph, tmp_path):
-    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--no-bag", "--mode",
-                  "realtime",
-                  "--duration", "2", "--log-dir", str(tmp_path / "logs"))
+    from uw_manipulator.bag import decode_messages
+
+    bag = tmp_path / "rt"
+    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--bag", str(bag),
+                  "--mode", "realtime", "--duration", "1")
     assert r.returncode == 0, r.stdout + r.stderr
-    log = (tmp_path / "logs" / "plant.log").read_text()
-    assert "steps without a fresh command" in log and "latency mean" in log
-    assert "mode=realtime, steps=2000" in log
+    stats = [m for _, _, m in decode_messages(bag, ["/plant/stats"])]
+    last = {kv.key: kv.value for kv in stats[-1].values}
+    assert last["mode"] == "realtime" and last["steps"] == "1000"
+    assert int(last["steps_without_fresh_command"]) >= 0
+    assert float(last["latency_mean_ms"]) > 0
+    assert len(read_run(bag).t) == 1000
 
 
 def test_run_reports_failing_node(graph, tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("fsmc_controller:\n  ros__parameters:\n    kd: [0.0, 5.0]\n")
     r = graph.cli("run", "--controller", "fsmc", "--no-bag", "--params", PAPER, "--params",
-                  str(bad),
-                  "--duration", "1")
+                  str(bad), "--duration", "1")
     assert r.returncode == 1
     assert "fsmc_controller failed (exit 1)" in r.stderr and "'kd' = [0.0, 5.0]" in r.stderr
 
 
-def _graph_pids(marker: str) -> list[int]:
-    """Live processes of the graph run in ``marker`` (its log directory): the launcher puts it in
-    every node's environment as UW_GRAPH_RUN_DIR."""
-    import os
-    tag = f"UW_GRAPH_RUN_DIR={os.path.realpath(marker)}".encode()
-    pids = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/environ", "rb") as fh:
-                    env = fh.read().split(b"\0")
-                with open(f"/proc/{d}/stat") as fh:
-                    zombie = fh.read().rsplit(")", 1)[1].split()[0] == "Z"
-            except OSError:
-                continue
-            if tag in env and not zombie:
-                pids.append(int(d))
-    return pids
+def test_consecutive_short_runs_never_fail(graph, tmp_path):
+    """A small soak in CI (bench/soak.py runs the long one): recorded runs back to back, all
+    four controllers, every one exits 0 by itself and loses nothing."""
+    for k, kind in enumerate(["fsmc", "smc", "bsmc", "ctpd", "fsmc"]):
+        bag = tmp_path / f"run{k}"
+        r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.2",
+                      "--bag", str(bag))
+        assert r.returncode == 0, f"run {k} ({kind}): {r.stdout}{r.stderr}"
+        assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
 
 
 def _start_run(graph, tmp_path):
-    import subprocess
-    import sys
     logs = tmp_path / "logs"
     p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
                           "smc", "--no-bag", "--params", PAPER, "--duration", "0", "--log-dir",
                           str(logs)],
                          env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
-    from graphutil import Proc
-    graph.procs.append(Proc(p, tmp_path / "unused.log"))
     (tmp_path / "unused.log").write_text("")
-    import time
-    end = time.monotonic() + 60
-    while time.monotonic() < end and not (
-            (logs / "plant.log").exists() and "graph complete" in (logs / "plant.log").read_text()):
-        time.sleep(0.1)
-    assert "graph complete" in (logs / "plant.log").read_text()
+    graph.procs.append(Proc(p, tmp_path / "unused.log"))
+    graph.probe().wait_for_messages("/joint_states", JointState)
     return p, str(logs)
 
 
 def test_sigterm_stops_run_and_its_graph(graph, tmp_path):
     p, marker = _start_run(graph, tmp_path)
-    assert len(_graph_pids(marker)) == 3          # plant, trajectory, controller
+    assert len(graph_processes(marker)) == 3          # plant, trajectory, controller
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
-    assert _graph_pids(marker) == []
+    assert graph_processes(marker) == []
 
 
 def test_killed_run_leaves_no_graph_behind(graph, tmp_path):
-    import time
     p, marker = _start_run(graph, tmp_path)
     p.kill()
     p.wait(10)
-    end = time.monotonic() + 20
-    while _graph_pids(marker) and time.monotonic() < end:
-        time.sleep(0.2)
-    assert _graph_pids(marker) == []
+    assert wait_until(lambda: not graph_processes(marker), timeout=20), graph_processes(marker)
 
 
 def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
@@ -243,7 +326,6 @@ def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
     import rclpy
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
 
     from graphutil import next_domain
     from uw_manipulator.nodes.controller import ControllerNode
@@ -271,58 +353,73 @@ def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
         rclpy.try_shutdown()
 
 
-def test_recorder_clock_follows_the_clock_it_records(tmp_path):
-    """The recorder's own /clock subscription also drives its ROS clock: no second one."""
-    import rclpy
-    from builtin_interfaces.msg import Time
-    from rclpy.serialization import serialize_message
+def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph):
+    """Restart only the plant while trajectory and controller run on: they see sim time jump
+    back, reset (controller memory, pairing buffers, the trajectory's sent stamps), and the
+    second run equals the offline simulation to the bit."""
+    from std_msgs.msg import Float64MultiArray
+
+    traj = graph.node("trajectory", "--params-file", PAPER)
+    ctrl = graph.node("fsmc_controller", "--params-file", PAPER)
+    probe = graph.probe()
+    probe.subscribe("/joint_states", JointState)
+    probe.subscribe("/effort_controller/commands", Float64MultiArray)
+    first = graph.node("plant", "--params-file", PAPER, "-p", "duration:=0.0")
+    probe.wait_for_messages("/joint_states", JointState, 150)
+    first.signal(signal.SIGINT)                 # stopped, not finished: the others stay
+    assert first.wait(60) == 0, first.text()
+    n_before = len(probe.received["/joint_states"])
+    cmds_before = len(probe.received["/effort_controller/commands"])
+    second = graph.node("plant", "--params-file", PAPER, "-p", "duration:=0.2",
+                        "-p", "startup_subscribers:=2")
+    for name, p in (("plant", second), ("trajectory", traj), ("fsmc_controller", ctrl)):
+        assert p.wait(120) == 0, f"{name}: {p.text()}"
+    assert "a new run, controller reset" in ctrl.text()
+    assert "a new run, starting over" in traj.text()
+    states = probe.received["/joint_states"][n_before:]
+    probe.spin_until(lambda: len(probe.received["/effort_controller/commands"])
+                     >= cmds_before + 200, 10)
+    cmds = probe.received["/effort_controller/commands"][cmds_before:]
+    want = offline("fsmc", [PAPER], 0.2)
+    assert len(states) == 200 and states[0].header.stamp.sec == 0
+    np.testing.assert_array_equal([s.position for s in states], want.q)
+    np.testing.assert_array_equal([s.velocity for s in states], want.dq)
+    np.testing.assert_array_equal([c.data for c in cmds[-200:]], want.tau)
+
+
+def test_the_plant_names_a_missing_reference_when_no_command_comes(graph):
+    """A trajectory that publishes nothing for the plant's ticks: the controller holds the
+    state and says so on diagnostics; the plant's timeout names it."""
     from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
 
-    from graphutil import next_domain
-    from uw_manipulator.nodes.recorder import RecorderNode
+    from uw_manipulator.nodes._common import DATA_QOS
 
-    rclpy.init(args=["--ros-args", "-p", "use_sim_time:=true", "-p", f"bag:={tmp_path / 'b'}",
-                     "-p", "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock']",
-                     "-p", "discovery_period:=0.0"], domain_id=next_domain())
-    try:
-        rec = RecorderNode()
-        clock_subs = [s for s in rec.subscriptions if s.topic_name == "/clock"]
-        assert clock_subs == [rec.subs["/clock"]]
-        rec.subs["/clock"].callback(serialize_message(Clock(clock=Time(sec=2, nanosec=9))),
-                                    {"source_timestamp": 1})
-        assert rec.get_clock().now().nanoseconds == 2_000_000_009
-        rec.on_shutdown()
-        rec.destroy_node()
-    finally:
-        rclpy.try_shutdown()
+    probe = graph.probe()
+    probe.node.create_publisher(JointTrajectory, "/reference_trajectory", DATA_QOS)
+    probe.subscribe("/clock", Clock)
+    graph.node("fsmc_controller", "--params-file", PAPER)
+    plant = graph.node("plant", "--params-file", PAPER, "-p", "command_timeout:=2.0")
+    assert probe.spin_until(lambda: plant.popen.poll() is not None, 120)
+    assert plant.wait() == 1
+    text = plant.text()
+    assert "no command for the state at t=0.000000 s (step 0)" in text, text
+    assert "fsmc_controller reports: holding the state at t=0.000000 s without a reference " \
+           "of that stamp on /reference_trajectory" in text, text
 
 
-def test_recorder_on_a_full_disk_ends_with_one_error_line(tmp_path):
-    """A full disk ends the recorder with exit 1 and a line naming the bag, not a traceback."""
-    import rclpy
-    from rclpy.serialization import serialize_message
-    from rosgraph_msgs.msg import Clock
+def test_a_graph_in_a_namespace_keeps_its_topics_apart(graph, tmp_path):
+    """`run --namespace /arm1`: the contract topics move under /arm1, /clock stays global, and
+    the lockstep run still equals simulate."""
+    from uw_manipulator.bag import channel_info
 
-    from graphutil import next_domain
-    from test_bag import fill_disk
-    from uw_manipulator.bag import BagError
-    from uw_manipulator.nodes._common import NodeFinished
-    from uw_manipulator.nodes.recorder import RecorderNode
-
-    rclpy.init(args=["--ros-args", "-p", f"bag:={tmp_path / 'b'}", "-p", "chunk_size:=4096",
-                     "-p", "compression:=none",
-                     "-p", "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock']",
-                     "-p", "discovery_period:=0.0"], domain_id=next_domain())
-    try:
-        rec = RecorderNode()
-        fill_disk(rec.writer)
-        with pytest.raises(NodeFinished) as fin:
-            for k in range(10_000):
-                rec.subs["/clock"].callback(serialize_message(Clock()), {"source_timestamp": k})
-        assert fin.value.code == 1
-        assert str(fin.value).startswith(f"error: cannot write bag {tmp_path / 'b'}: No space")
-        with pytest.raises(BagError, match="bag-repair"):   # run_node prints it as one line
-            rec.on_shutdown()
-        rec.destroy_node()
-    finally:
-        rclpy.try_shutdown()
+    bag = tmp_path / "arm1"
+    r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--duration", "0.3",
+                  "--bag", str(bag), "--namespace", "/arm1")
+    assert r.returncode == 0, r.stdout + r.stderr
+    topics = {t for t, _, _ in channel_info(bag)}
+    assert {"/clock", "/arm1/joint_states", "/arm1/reference_trajectory",
+            "/arm1/effort_controller/commands", "/arm1/fsmc_controller/internals",
+            "/arm1/plant/finished"} <= topics
+    assert "/joint_states" not in topics
+    assert_equal_runs(read_run(bag), offline("fsmc", [PAPER], 0.3))

@@ -1,13 +1,14 @@
 """Bad messages on the wire and runtime parameter changes, against real node processes."""
 
 import math
+import signal
 import time
 
 import pytest
 import rclpy
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
@@ -88,9 +89,9 @@ def test_controller_rejects_bad_joint_states(graph, ros):
                              lambda m: cmds.append(list(m.data)), DATA_QOS)
     graph.node("trajectory")
     ctrl = graph.node("fsmc_controller")
-    assert ctrl.wait_for("fsmc controller", 60)
+    # Ready once its readers have publishers (ours, the trajectory's) and its writers match.
+    graph.probe().wait_ready("/fsmc_controller/ready")
     assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, 30)
-    time.sleep(0.5)
     for name, pos in ((["a", "b"], [0.0, 0.0]), (["joint1", "joint2"], [0.0]),
                       (["joint1", "joint2"], [math.nan, 0.0])):
         msg = JointState(name=name, position=pos, velocity=[0.0, 0.0])
@@ -111,8 +112,7 @@ def _set(node, ex, target, name, value: ParameterValue):
 
 def test_runtime_parameter_changes(graph, ros):
     node, ex = ros
-    ctrl = graph.node("fsmc_controller")
-    assert ctrl.wait_for("fsmc controller", 60)
+    graph.node("fsmc_controller")
     arr = ParameterType.PARAMETER_DOUBLE_ARRAY
     ok = _set(node, ex, "fsmc_controller", "epsilon",
               ParameterValue(type=arr, double_array_value=[900.0, 700.0]))
@@ -123,7 +123,11 @@ def test_runtime_parameter_changes(graph, ros):
     unsafe = _set(node, ex, "fsmc_controller", "dt",
                   ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1e-4))
     assert not unsafe.successful and "restart" in unsafe.reason
-    assert ctrl.wait_for(r"parameters changed: epsilon=\[900.0, 700.0\]", 10)
+    cli = node.create_client(GetParameters, "/fsmc_controller/get_parameters")
+    assert cli.wait_for_service(timeout_sec=30)
+    fut = cli.call_async(GetParameters.Request(names=["epsilon"]))
+    assert spin_until(ex, fut.done, 30)
+    assert list(fut.result().values[0].double_array_value) == [900.0, 700.0]
 
 
 def test_plant_waits_until_its_clock_reaches_a_subscriber(graph, ros):
@@ -140,3 +144,48 @@ def test_plant_waits_until_its_clock_reaches_a_subscriber(graph, ros):
     assert plant.wait() == 1
     assert "/clock reaches 0 of 1 subscribers" in plant.text(), plant.text()
     assert "graph complete" not in plant.text()
+
+
+def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
+    """A client polling the plant's parameters through the end of a run gets a reply every
+    time, or finds the service gone: never a request left without an answer."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    node, ex = ros
+    run = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+                            "smc", "--no-bag", "--params", str(REPO / "config" / "paper.yaml"),
+                            "--duration", "1.0"], env=graph.env, start_new_session=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    from graphutil import Proc
+    graph.procs.append(Proc(run, graph.tmp / "unused.log"))
+    cli = node.create_client(GetParameters, "/plant/get_parameters")
+    replies = silent = 0
+    while run.poll() is None:
+        if not cli.service_is_ready():
+            ex.spin_once(timeout_sec=0.01)
+            continue
+        fut = cli.call_async(GetParameters.Request(names=["dt"]))
+        spin_until(ex, lambda: fut.done() or not cli.service_is_ready(), 5.0)
+        if fut.done():
+            assert fut.result().values[0].double_value == 1e-3
+            replies += 1
+        elif cli.service_is_ready():
+            silent += 1                 # the service is there and did not answer in 5 s
+    assert run.wait(60) == 0
+    assert replies > 0 and silent == 0, (replies, silent)
+
+
+def test_a_reloaded_parameter_dump_raises_no_warning(graph, tmp_path):
+    """`ros2 param dump /plant` also writes rclpy's own parameters: not foreign ones."""
+    dump = tmp_path / "plant.yaml"
+    dump.write_text("/plant:\n  ros__parameters:\n    duration: 0.0\n"
+                    "    start_type_description_service: true\n    use_sim_time: false\n")
+    p = graph.node("plant", "--params-file", str(dump))
+    probe = graph.probe()
+    assert probe.spin_until(lambda: "plant" in probe.node.get_node_names(), 60), p.text()
+    p.signal(signal.SIGINT)
+    assert p.wait(30) == 0
+    assert "ignoring parameters" not in p.text(), p.text()

@@ -23,6 +23,10 @@ import math
 import numpy as np
 from numba import njit
 
+from uw_manipulator import _numba_cache
+
+_numba_cache.configure()     # before the decorators below choose where to cache
+
 N_PACKED = 12
 
 

@@ -71,19 +71,39 @@ def cmd_node(args) -> int:
 
 
 class Progress:
-    """One status line: ``label  t / T s``; plain lines when stdout is not a terminal."""
+    """One status line ``label: sim t / T s`` from the plant's ``~/stats`` (plain lines when
+    stdout is not a terminal); keeps the latest statistics for the summary."""
 
     def __init__(self, label: str, total: float | None):
         self.label, self.total, self.last = label, total, -1.0
         self.tty = sys.stdout.isatty()
+        self.stats: dict[str, str] = {}
 
-    def __call__(self, t: float):
+    def on_stats(self, values: dict[str, str]):
+        self.stats = values
+        try:
+            t = float(values["sim_time_s"])
+        except (KeyError, ValueError):
+            return
         if t - self.last < 0.999 and t != self.total:
             return
         self.last = t
         total = f" / {self.total:g}" if self.total else ""
         text = f"{self.label}: sim {t:.1f}{total} s"
         print(("\r" + text) if self.tty else text, end="" if self.tty else "\n", flush=True)
+
+    def monitor(self, domain_id, namespace: str = "/"):
+        """The launcher's ``monitor`` factory: follow the graph's plant/stats."""
+        def make(graph):
+            from uw_manipulator.nodes.monitor import RunMonitor
+            return RunMonitor(self.on_stats, domain_id, namespace)
+        return make
+
+    def summary(self) -> str:
+        st = self.stats
+        if "steps" not in st:
+            return ""
+        return f"{st['steps']} steps, real-time factor {st.get('real_time_factor', '?')}; "
 
     def done(self, text: str):
         print(("\r" if self.tty else "") + f"{self.label}: {text}", flush=True)
@@ -110,11 +130,13 @@ def cmd_run(args) -> int:
     run_dir = Path(args.log_dir or (bag.parent / (bag.name + ".logs") if bag is not None
                                     else tempfile.mkdtemp(prefix="uw-run-")))
     prog = Progress(f"{args.controller} {args.mode or plant_p['mode']}", duration or None)
+    ns = "/" + args.namespace.strip("/")
     out = run_graph(args.controller, files, run_dir, mode=args.mode, duration=args.duration,
-                    bag=bag, domain_id=args.domain_id, progress=prog)
+                    bag=bag, domain_id=args.domain_id, namespace=ns,
+                    monitor=prog.monitor(args.domain_id, ns))
     if out.code == 0:
-        prog.done(f"finished in {out.wall:.1f} s wall" + (f"; bag {bag}" if bag else "")
-                  + f"; logs in {run_dir}")
+        prog.done(f"finished: {prog.summary()}{out.wall:.1f} s wall"
+                  + (f"; bag {bag}" if bag else "") + f"; logs in {run_dir}")
     else:
         prog.done("failed")
         print(f"uw-manipulator run: error: {out.message}", file=sys.stderr)
@@ -193,7 +215,8 @@ def cmd_paper(args) -> int:
         files = _params_files(["paper.yaml", *extra])
         prog = Progress(f"[{i}/{len(runs)}] {name}", args.duration or 10.0)
         res = run_graph(kind, files, logs_dir / name, duration=args.duration,
-                        bag=bags_dir / name, domain_id=args.domain_id, progress=prog)
+                        bag=bags_dir / name, domain_id=args.domain_id,
+                        monitor=prog.monitor(args.domain_id))
         if res.code == 130:
             prog.done(res.message)
             return 130
@@ -242,6 +265,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "inherited)")
     sp.add_argument("--log-dir", metavar="DIR", help="where node logs go (default: beside the "
                                                      "bag, or a temporary directory)")
+    sp.add_argument("--namespace", default="/", metavar="NS",
+                    help="push the graph into namespace NS (topics /NS/joint_states ...; "
+                         "/clock stays global: give each graph its own --domain-id)")
     sp.set_defaults(func=cmd_run)
 
     sp = sub.add_parser("replay", help="republish a bag with its /clock")
@@ -279,13 +305,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["node"] and len(argv) > 1 and argv[1] in EXECUTABLES:
+        # Everything after EXE is the node's (its own --help included); before any heavy
+        # import: the node's entry point takes the signals over at once.
+        from uw_manipulator.nodes import _boot
+        return _boot.run(argv[1], argv[2:])
     ap = build_parser()
     args, rest = ap.parse_known_args(argv)
     if rest and args.command not in ("node",):
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
     if args.command == "node":
-        # Before any heavy import: the node's entry point takes the signals over at once.
         try:
             return cmd_node(args)
         except CliError as exc:

@@ -1,13 +1,18 @@
-"""Start a graph of node processes, watch it, stop it (no rclpy here).
+"""Start a graph of node processes, watch it, end it (no rclpy, numba or matplotlib here).
 
 All nodes of a graph share one new process group, so the whole graph can be signalled at once
 and nothing outside it is touched.  Each node's output goes to ``<run_dir>/<name>.log``.
+
+Every node is started at once; the plant holds the first step until the others have raised
+their ready flags (the lockstep handshake), and a run that reaches the plant's ``duration``
+ends by itself: the plant announces it on ``plant/finished`` and every node exits 0.  What the
+launcher learns of a run comes from exit codes, and (for progress) from the plant's ``~/stats``
+through a monitor the caller may pass in.
 """
 
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -15,11 +20,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
+from uw_manipulator import graphspec
 
-from uw_manipulator import names
-
-PROGRESS_RE = re.compile(r"progress t=([0-9.]+) s")
+#: How long the other nodes of a finished run get to exit by themselves (s): they leave once
+#: their last messages are acknowledged, the recorder once it has written them.
+FINISH_GRACE_S = 20.0
+#: After a failure or Ctrl-C: how long the nodes get after SIGINT before SIGKILL (s).
+STOP_TIMEOUT_S = 15.0
+POLL_S = 0.02
+RUN_DIR_ENV = "UW_GRAPH_RUN_DIR"
 
 
 def _die_with_parent():
@@ -30,6 +39,27 @@ def _die_with_parent():
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def graph_processes(run_dir) -> list[int]:
+    """Live processes of the graph run in ``run_dir``: the launcher names it in every node's
+    environment (``UW_GRAPH_RUN_DIR``), so tools and tests find what a run left behind."""
+    tag = f"{RUN_DIR_ENV}={os.path.realpath(run_dir)}".encode()
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/environ", "rb") as fh:
+                if tag not in fh.read().split(b"\0"):
+                    continue
+            with open(f"/proc/{d}/stat") as fh:
+                if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    continue                # exited, not yet reaped
+        except OSError:
+            continue
+        out.append(int(d))
+    return out
 
 
 def node_command(exe: str, ros_args=()) -> list[str]:
@@ -56,15 +86,23 @@ class NodeProcess:
     name: str
     popen: subprocess.Popen
     log: Path
+    #: Wall time (monotonic s) at which the process was seen to have exited.
+    ended: float | None = None
 
     def tail(self, lines: int = 8) -> str:
+        """The last lines of the node's log, errors first (shown to the user on failure)."""
         try:
             text = self.log.read_text(errors="replace").splitlines()
         except OSError:
             return ""
-        errs = [ln for ln in text if "error" in ln.lower() or "Traceback" in ln
-                or "Error" in ln]
+        errs = [ln for ln in text if "error" in ln.lower() or "Traceback" in ln]
         return "\n".join((errs or text)[-lines:])
+
+    def poll(self) -> int | None:
+        rc = self.popen.poll()
+        if rc is not None and self.ended is None:
+            self.ended = time.monotonic()
+        return rc
 
 
 @dataclass
@@ -79,61 +117,61 @@ class Graph:
     def start(self, name: str, exe: str, ros_args=()) -> NodeProcess:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log = self.run_dir / f"{name}.log"
-        fh = open(log, "w")
-        kw = {"process_group": 0} if self.pgid is None else {"process_group": self.pgid}
-        p = subprocess.Popen(node_command(exe, ros_args), stdout=fh, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, env=self.env,
-                             preexec_fn=_die_with_parent, **kw)
-        fh.close()
+        with open(log, "w") as fh:
+            kw = {"process_group": 0 if self.pgid is None else self.pgid}
+            p = subprocess.Popen(node_command(exe, ros_args), stdout=fh,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env=self.env, preexec_fn=_die_with_parent, **kw)
         if self.pgid is None:
             self.pgid = p.pid
         proc = NodeProcess(name, p, log)
         self.procs.append(proc)
         return proc
 
-    def wait_for_log(self, proc: NodeProcess, pattern: str, timeout: float) -> bool:
-        rx = re.compile(pattern)
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if rx.search(proc.log.read_text(errors="replace")):
-                return True
-            if proc.popen.poll() is not None:
-                return False
-            time.sleep(0.05)
-        return False
+    def running(self) -> list[NodeProcess]:
+        return [p for p in self.procs if p.poll() is None]
 
     def failed(self) -> NodeProcess | None:
         for p in self.procs:
-            rc = p.popen.poll()
+            rc = p.poll()
             if rc is not None and rc != 0:
                 return p
         return None
 
-    def stop(self, timeout: float = 15.0) -> dict[str, int]:
+    def signal(self, sig=signal.SIGINT) -> None:
+        if self.pgid is not None and self.running():
+            try:
+                os.killpg(self.pgid, sig)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout: float, tick=None) -> bool:
+        """Wait until every process has exited (``tick(dt)`` is called meanwhile, else the
+        launcher sleeps ``dt``); whether they all did within ``timeout``."""
+        end = time.monotonic() + timeout
+        while self.running():
+            if time.monotonic() >= end:
+                return False
+            (tick or time.sleep)(POLL_S)
+        return True
+
+    def stop(self, timeout: float = STOP_TIMEOUT_S) -> dict[str, int]:
         """SIGINT to the group, then SIGKILL to what is left after ``timeout`` (or at once on a
         second Ctrl-C); exit codes."""
-        if self.pgid is not None and any(p.popen.poll() is None for p in self.procs):
-            try:
-                os.killpg(self.pgid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-        end = time.monotonic() + timeout
+        self.signal(signal.SIGINT)
         try:
-            for p in self.procs:
-                try:
-                    p.popen.wait(max(0.1, end - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
+            self.wait(timeout)
         except KeyboardInterrupt:
             pass  # asked again: stop waiting, kill below
-        if any(p.popen.poll() is None for p in self.procs):
-            try:
-                os.killpg(self.pgid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        if self.running():
+            self.signal(signal.SIGKILL)
             for p in self.procs:
                 p.popen.wait()
-        return {p.name: p.popen.returncode for p in self.procs}
+                p.poll()
+        return self.codes()
+
+    def codes(self) -> dict[str, int | None]:
+        return {p.name: p.poll() for p in self.procs}
 
 
 @dataclass
@@ -144,91 +182,109 @@ class RunOutcome:
     run_dir: Path
     bag: Path | None
     wall: float
-
-
-def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | None = None,
-              duration: float | None = None, bag: Path | None = None,
-              domain_id: int | None = None, progress=None, startup_timeout: float = 60.0,
-              plant_overrides: dict | None = None, stop_timeout: float = 15.0) -> RunOutcome:
-    """Plant, trajectory, controller (and recorder when ``bag``) as processes; wait for the end.
-
-    ``progress(t_sim)`` is called as the plant reports its simulation time.  The outcome's code
-    is 0 when the plant finished and every node stopped cleanly.
-    """
-    if controller not in names.CONTROLLERS:
-        raise ValueError(f"unknown controller {controller!r}; expected one of "
-                         f"{', '.join(names.CONTROLLERS)}")
-    files = []
-    for f in params:
-        files += ["--params-file", str(f)]
-    env = node_env(domain_id)
-    env["UW_GRAPH_RUN_DIR"] = str(Path(run_dir).resolve())   # lets tools find the graph's nodes
-    graph = Graph(Path(run_dir), env)
-    t0 = time.monotonic()
-    # Per-run plant settings go in a node-specific overlay file: `-p` values count as '/**'
-    # and would lose against the 'plant:' section of the parameter files.
-    overlay = dict(plant_overrides or {})
-    if mode:
-        overlay["mode"] = mode
-    if duration is not None:
-        overlay["duration"] = float(duration)
-    ready = ["/trajectory/ready", f"/{names.CONTROLLERS[controller]}/ready"]
-    if bag is not None:
-        overlay["startup_subscribers"] = 2      # the controller and the recorder
-        ready.append("/recorder/ready")
-    overlay["wait_for"] = ready
-    graph.run_dir.mkdir(parents=True, exist_ok=True)
-    overlay_file = graph.run_dir / "plant_overrides.yaml"
-    overlay_file.write_text(yaml.safe_dump({"plant": {"ros__parameters": overlay}}))
-    plant_p = ["--params-file", str(overlay_file)]
-    message = ""
-    try:
-        if bag is not None:
-            topics = names.topic_type_list(names.graph_topics(controller))
-            rec_args = [*files, "-p", f"bag:={bag}", "-p",
-                        "subscribe_at_start:=[" + ",".join(f"'{t}'" for t in topics) + "]"]
-            rec = graph.start("recorder", "recorder", rec_args)
-            if not graph.wait_for_log(rec, r"recording to", startup_timeout):
-                raise _GraphError(rec, "the recorder did not start")
-        graph.start("trajectory", "trajectory", files)
-        graph.start(names.CONTROLLERS[controller], f"{controller}_controller", files)
-        plant = graph.start("plant", "plant", [*files, *plant_p])
-        pos = 0
-        while plant.popen.poll() is None:
-            bad = graph.failed()
-            if bad is not None:
-                raise _GraphError(bad, f"{bad.name} failed (exit {bad.popen.returncode})")
-            if progress is not None:
-                text = plant.log.read_text(errors="replace")
-                for m in PROGRESS_RE.finditer(text, pos):
-                    progress(float(m.group(1)))
-                    pos = m.end()
-            time.sleep(0.1)
-        if plant.popen.returncode != 0:
-            raise _GraphError(plant, f"plant failed (exit {plant.popen.returncode})")
-        if progress is not None:
-            for m in PROGRESS_RE.finditer(plant.log.read_text(errors="replace"), pos):
-                progress(float(m.group(1)))
-    except _GraphError as err:
-        message = f"{err}\n--- last lines of {err.proc.log} ---\n{err.proc.tail()}"
-    except KeyboardInterrupt:
-        message = "interrupted"
-    codes = graph.stop(stop_timeout)
-    bad = {n: c for n, c in codes.items() if c != 0}
-    if message == "interrupted" and bad:
-        message += "; did not stop cleanly: " + ", ".join(f"{n} (exit {c})"
-                                                          for n, c in bad.items())
-    elif not message:
-        if bad:
-            name = next(iter(bad))
-            proc = next(p for p in graph.procs if p.name == name)
-            message = (f"{name} exited with {bad[name]} while stopping\n--- last lines of "
-                       f"{proc.log} ---\n{proc.tail()}")
-    code = 0 if not message else (130 if message.startswith("interrupted") else 1)
-    return RunOutcome(code, codes, message, Path(run_dir), bag, time.monotonic() - t0)
+    #: Wall time from the start of the run until the plant had exited, and until every node had
+    #: (s); ``None`` when that did not happen by itself.
+    plant_done: float | None = None
+    all_done: float | None = None
 
 
 class _GraphError(Exception):
     def __init__(self, proc: NodeProcess, message: str):
         super().__init__(message)
         self.proc = proc
+
+
+def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | None = None,
+              duration: float | None = None, bag: Path | None = None,
+              domain_id: int | None = None, monitor=None, namespace: str = "/",
+              plant_overrides: dict | None = None,
+              finish_grace: float = FINISH_GRACE_S,
+              stop_timeout: float = STOP_TIMEOUT_S) -> RunOutcome:
+    """Plant, trajectory, controller (and recorder when ``bag``) as processes; wait for the end.
+
+    Parameters
+    ----------
+    namespace : str
+        Namespace pushed onto every node (``-r __ns:=...``): its topics follow it, ``/clock``
+        stays global.
+    monitor : callable, optional
+        ``monitor(graph)`` is called once the processes are started and returns an object with
+        ``spin_once(timeout_s)`` and ``close()`` (a :class:`~uw_manipulator.nodes.monitor.
+        RunMonitor`), turned while the launcher waits: how the caller shows progress.
+
+    Returns
+    -------
+    RunOutcome
+        ``code`` is 0 when the plant finished and every node exited 0 by itself, 130 after
+        Ctrl-C/SIGTERM, 1 otherwise (``message`` says which node failed and how).
+    """
+    run_dir = Path(run_dir)
+    files = []
+    for f in params:
+        files += ["--params-file", str(f)]
+    env = node_env(domain_id)
+    env[RUN_DIR_ENV] = str(run_dir.resolve())   # lets tools find the graph's nodes
+    graph = Graph(run_dir, env)
+    t0 = time.monotonic()
+    overlay = graphspec.overlay(controller, mode=mode, duration=duration, bag=bag,
+                                plant=plant_overrides, namespace=namespace)
+    if namespace.strip("/"):
+        files += ["-r", f"__ns:=/{namespace.strip('/')}"]
+    overlay_file = graphspec.write_overlay(run_dir / "run_overrides.yaml", overlay)
+    message = ""
+    watcher = None
+    plant_done = all_done = None
+    try:
+        plant = None
+        for name, exe in graphspec.graph_nodes(controller, record=bag is not None):
+            own = ["--params-file", str(overlay_file)] if name in overlay else []
+            proc = graph.start(name, exe, [*files, *own])
+            if name == "plant":
+                plant = proc
+        if monitor is not None:
+            watcher = monitor(graph)
+
+        def tick(dt):
+            if watcher is not None:
+                watcher.spin_once(dt)
+            else:
+                time.sleep(dt)
+
+        while plant.poll() is None:
+            bad = graph.failed()
+            if bad is not None:
+                raise _GraphError(bad, f"{bad.name} failed (exit {bad.popen.returncode})")
+            tick(POLL_S)
+        if plant.popen.returncode != 0:
+            raise _GraphError(plant, f"plant failed (exit {plant.popen.returncode})")
+        plant_done = plant.ended - t0
+        # The plant announced the end of the run: the others leave by themselves.
+        if graph.wait(finish_grace, tick):
+            all_done = max(p.ended for p in graph.procs) - t0
+        else:
+            late = ", ".join(p.name for p in graph.running())
+            message = (f"{late} still running {finish_grace:g} s after the plant finished; "
+                       "stopped with SIGINT")
+    except _GraphError as err:
+        message = f"{err}\n--- last lines of {err.proc.log} ---\n{err.proc.tail()}"
+    except KeyboardInterrupt:
+        message = "interrupted"
+    finally:
+        if watcher is not None:
+            try:
+                watcher.spin_once(0.0)      # the last statistics
+            finally:
+                watcher.close()
+    codes = graph.stop(stop_timeout) if graph.running() else graph.codes()
+    bad = {n: c for n, c in codes.items() if c != 0}
+    if message == "interrupted" and bad:
+        message += "; did not stop cleanly: " + ", ".join(f"{n} (exit {c})"
+                                                          for n, c in bad.items())
+    elif not message and bad:
+        name = next(iter(bad))
+        proc = next(p for p in graph.procs if p.name == name)
+        message = (f"{name} exited with {bad[name]} at the end of the run\n--- last lines of "
+                   f"{proc.log} ---\n{proc.tail()}")
+    code = 0 if not message else (130 if message.startswith("interrupted") else 1)
+    return RunOutcome(code, codes, message, run_dir, bag, time.monotonic() - t0,
+                      plant_done, all_done)

@@ -26,6 +26,18 @@ PLAYER = "player"
 #: Every node executable (``ros2 run uw_manipulator <exe>``); the node has the same name.
 EXECUTABLES = (PLANT, TRAJECTORY, *CONTROLLERS.values(), RECORDER, PLAYER)
 
+#: What each executable does (INTERFACES.md's table; ``<exe> --help`` prints it).
+ROLES = {
+    PLANT: "integrates the arm dynamics (MODEL.md); publishes joint_states and /clock",
+    TRAJECTORY: "publishes the desired joint trajectory on reference_trajectory",
+    "smc_controller": "PID-surface sliding mode controller (sign switching)",
+    "fsmc_controller": "fuzzy-logic sliding mode controller",
+    "bsmc_controller": "boundary-layer sliding mode controller",
+    "ctpd_controller": "computed-torque PD controller (Section 4.1's hydro-blind controller)",
+    RECORDER: "records topics to a rosbag2-layout MCAP bag",
+    PLAYER: "replays a bag onto the graph",
+}
+
 JOINT_NAMES = ("joint1", "joint2")
 
 # -- topics -----------------------------------------------------------------------------------
@@ -43,6 +55,9 @@ FINISHED = "~/finished"
 INTERNALS = "~/internals"
 #: Latched std_msgs/Bool of every node taking part in the start-up handshake.
 READY = "~/ready"
+#: diagnostic_msgs/DiagnosticArray, the ROS convention (relative: it follows a namespace):
+#: a controller reports there when it holds a state without a reference.
+DIAGNOSTICS = "diagnostics"
 
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
@@ -78,6 +93,12 @@ def plant_finished(namespace: str = "/") -> str:
     return resolve(FINISHED, namespace, PLANT)
 
 
+def plant_finished_relative() -> str:
+    """The plant's end-of-run topic as the other nodes subscribe to it: relative, so that it
+    follows a pushed namespace (and can be remapped like any topic)."""
+    return f"{PLANT}/{FINISHED[2:]}"
+
+
 def ready_topic(node: str, namespace: str = "/") -> str:
     """The latched readiness flag of ``node``."""
     return resolve(READY, namespace, node)
@@ -94,7 +115,8 @@ def graph_topics(controller: str, namespace: str = "/") -> list[tuple[str, str]]
             (resolve(INTERNALS, namespace, node), ARRAY_TYPE),
             (resolve(TORQUE_BREAKDOWN, namespace, PLANT), ARRAY_TYPE),
             (resolve(MARKERS, namespace, PLANT), MARKERS_TYPE),
-            (resolve(STATS, namespace, PLANT), DIAGNOSTIC_TYPE)]
+            (resolve(STATS, namespace, PLANT), DIAGNOSTIC_TYPE),
+            (resolve(FINISHED, namespace, PLANT), BOOL_TYPE)]
 
 
 def topic_type_list(pairs) -> list[str]:

@@ -197,8 +197,13 @@ PLANT = [
           "lines; 0: only at the end", "s", 0, 3600),
 ]
 
+_STOP_WITH_PLANT = Param("stop_with_plant", True, "exit 0 once the plant announces the end of its "
+                         "run on plant/finished; false: keep running, a plant started again "
+                         "begins a new run")
+
 TRAJECTORY = [
     _DT,
+    _STOP_WITH_PLANT,
     Param("lookahead", 1, "also publish the references of this many following steps "
           "(t_k + j·dt) on each /clock tick, so the controller has its reference before the "
           "state arrives and the trajectory is off the lockstep critical path; 0: only t_k",
@@ -228,6 +233,7 @@ _GAINS = [
           length=2, runtime=True),
 ]
 _COMMON = [
+    _STOP_WITH_PLANT,
     Param("tau_max", [0.0, 0.0], "torque limit per joint; 0 means none", "N·m", 0, 1e12,
           length=2, runtime=True),
     Param("use_nominal_model", True, "include the model term (tau_eq) from the nominal model"),
@@ -285,6 +291,19 @@ RECORDER = [
     Param("max_stamp_lead", 1.0, "a message whose header stamp is at most this far after its "
           "sim time of sending is logged at its stamp (references sent ahead); 0: never",
           "s", 0, 3600),
+    Param("max_hold", 0.5, "longest wall time a message waits for the /clock tick that follows "
+          "it (which fixes its log time) before it is logged at the latest tick", "s", 0, 3600),
+    Param("depth", 1000, "history depth of each recording subscription (messages the DDS "
+          "layer holds for us between two takes)", "", 1, 1000000),
+    Param("batch_period", 0.002, "shortest wall time between two takes: messages arriving "
+          "meanwhile are taken and written together (fewer wake-ups); 0: take at every arrival",
+          "s", 0, 1),
+    Param("stats_period", 1.0, "wall time between two ~/stats publications (messages and "
+          "losses per topic); 0: only at the end", "s", 0, 3600),
+    _STOP_WITH_PLANT,
+    Param("finish_timeout", 5.0, "after plant/finished, longest wait for the other publishers "
+          "of recorded topics to leave (they leave once we have acknowledged everything)",
+          "s", 0, 3600),
 ]
 
 PLAYER = [
@@ -330,18 +349,56 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def _matches(pattern: str, node: str) -> bool:
-    """ROS parameter-file node keys: exact name, '/name', or wildcards '/**', '/*'."""
-    pat = pattern.lstrip("/")
-    if pat in ("**", "*"):
-        return True
-    rx = "^" + re.escape(pat).replace(r"\*\*", ".*").replace(r"\*", "[^/]*") + "$"
-    return re.match(rx, node) is not None
+def fully_qualified(node: str, namespace: str = "/") -> str:
+    """``/namespace/node`` as rcl spells a node's fully qualified name."""
+    ns = namespace.strip("/")
+    return f"/{ns}/{node}" if ns else f"/{node}"
 
 
-def load_yaml(paths) -> dict[str, dict]:
-    """Read ROS 2 parameter files; returns ``{key: {param: value}}`` in file order, flattened."""
-    merged: dict[str, dict] = {}
+def _matches(pattern: str, node_fqn: str) -> bool:
+    """Whether the parameter-file key ``pattern`` applies to the node ``node_fqn``, as rcl
+    decides: a key without a leading '/' is absolute all the same; ``*`` stands for one name
+    token, ``**`` for any number (``/**`` matches every node, ``/**/plant`` every node named
+    plant in any namespace)."""
+    tokens = [t for t in pattern.strip().strip("/").split("/") if t]
+    rx = ""
+    for tok in tokens:
+        if tok == "**":
+            rx += "(/[^/]+)*"
+        elif tok == "*":
+            rx += "/[^/]+"
+        else:
+            rx += "/" + re.escape(tok)
+    return re.fullmatch(rx or "/", node_fqn) is not None
+
+
+class ParamFiles(list):
+    """The sections of ROS 2 parameter files, ``(key, {param: value})`` in the order rcl applies
+    them: file by file, key by key (a later section overrides an earlier one)."""
+
+    def items(self):
+        return iter(self)
+
+    def keys(self):
+        return [k for k, _ in self]
+
+    def get(self, key: str, default=None) -> dict | None:
+        """Every value of the sections keyed ``key``, later ones winning."""
+        out, found = {}, False
+        for k, body in self:
+            if k == key:
+                out.update(body)
+                found = True
+        return out if found else default
+
+    def __contains__(self, key) -> bool:
+        return any(k == key for k, _ in self)
+
+
+def load_yaml(paths) -> ParamFiles:
+    """Read ROS 2 parameter files: their sections in order, parameter names flattened
+    (``nominal: {drag: false}`` -> ``nominal.drag``)."""
+    sections = ParamFiles()
     for path in paths:
         with open(path) as fh:
             doc = yaml.safe_load(fh) or {}
@@ -350,30 +407,53 @@ def load_yaml(paths) -> dict[str, dict]:
         for key, body in doc.items():
             if not isinstance(body, dict) or "ros__parameters" not in body:
                 raise ParameterError(f"{path}: section '{key}' has no ros__parameters")
-            merged.setdefault(str(key), {}).update(_flatten(body["ros__parameters"] or {}))
-    return merged
+            sections.append((str(key), _flatten(body["ros__parameters"] or {})))
+    return sections
 
 
-def node_params(files: dict[str, dict], node: str, overrides: dict | None = None,
-                strict: bool = True) -> dict:
-    """Validated parameters of ``node``: defaults, then matching file sections, then overrides.
+def node_params(files, node: str, overrides: dict | None = None, strict: bool = True,
+                namespace: str = "/") -> dict:
+    """Validated parameters of ``node`` (in ``namespace``): defaults, then the matching file
+    sections in order, then ``overrides``.
 
-    Unknown names in the node's own section are an error when ``strict`` (wildcard sections may
-    hold parameters meant for other nodes, such as ``use_sim_time``).
+    Unknown names in a section meant for this node by name (``plant:``, ``/**/plant:``) are an
+    error when ``strict``; sections for every node (``/**``) may hold parameters meant for
+    others, such as ``use_sim_time``.
     """
     spec = schema(node)
+    fqn = fully_qualified(node, namespace)
     values = {name: p.default for name, p in spec.items()}
     for key, body in files.items():
-        if not _matches(key, node):
+        if not _matches(key, fqn):
             continue
+        by_name = key.strip().rstrip("/").split("/")[-1] == node
         for name, v in body.items():
             if name in spec:
                 values[name] = v
-            elif strict and key.lstrip("/") == node and name != "use_sim_time":
+            elif strict and by_name and name != "use_sim_time":
                 raise ParameterError(f"parameter '{name}' is not a parameter of {node}; known: "
                                      f"{', '.join(sorted(spec))}")
     values.update(overrides or {})
     return {name: spec[name].check(v) for name, v in values.items()}
+
+
+def node_help(node: str) -> str:
+    """``<exe> --help``: what the node does and its parameters (default, allowed, runtime)."""
+    rows = [(p.name, repr(p.default) if not isinstance(p.default, float) else f"{p.default:g}",
+             p.allowed(), "runtime" if p.runtime else "", p.description)
+            for p in SCHEMAS[node]]
+    width = max(len(r[0]) for r in rows)
+    lines = [f"usage: ros2 run {names.PACKAGE} {node} [--ros-args [-p NAME:=VALUE]... "
+             "[--params-file FILE] [-r FROM:=TO]...]",
+             f"       uw-manipulator node {node} [--ros-args ...]", "",
+             f"{node}: {names.ROLES.get(node, '')}.", "",
+             "Parameters (node parameters, set with -p or a --params-file section "
+             f"'{node}:'; 'runtime' ones also with ros2 param set):"]
+    for name, default, allowed, runtime, desc in rows:
+        lines.append(f"  {name:<{width}}  {desc}")
+        lines.append(f"  {'':<{width}}    default {default}; allowed {allowed}"
+                     + (f"; {runtime}" if runtime else ""))
+    return "\n".join(lines) + "\n"
 
 
 def schema_markdown() -> str:

@@ -38,9 +38,11 @@ class LogClock:
     Notes
     -----
     A message can reach the recorder before a tick sent earlier (the plant writes /clock to the
-    trajectory before the recorder, and the trajectory answers at once): then it is looked up
-    among older ticks.  Only references are sent in reaction to /clock alone, and their stamp
-    puts them right.
+    recorder after the trajectory, and the trajectory answers at once).  A recorder therefore
+    logs a message only once it is :meth:`settled`: a tick sent *after* it has arrived.  /clock
+    has a single writer whose samples arrive in order, so by then every tick sent before the
+    message is known and the answer cannot change.  Messages after the last tick of a run are
+    settled by the end of the run (or after a bounded wait, the recorder's ``max_hold``).
     """
 
     def __init__(self, max_stamp_lead_ns: int = 1_000_000_000, history: int = 100_000):
@@ -50,6 +52,16 @@ class LogClock:
     def tick(self, source_ns: int, tick_ns: int) -> None:
         """Note a ``/clock`` message: sent at wall time ``source_ns``, for sim time ``tick_ns``."""
         self._ticks.append((int(source_ns), int(tick_ns)))
+
+    @property
+    def last_source_ns(self) -> int | None:
+        """Source timestamp (wall ns) of the latest tick, ``None`` before the first."""
+        return self._ticks[-1][0] if self._ticks else None
+
+    def settled(self, source_ns: int) -> bool:
+        """Whether a message sent at wall time ``source_ns`` has its final :meth:`sent_time`:
+        a tick sent after it is known."""
+        return bool(self._ticks) and self._ticks[-1][0] > source_ns
 
     def sent_time(self, source_ns: int) -> int | None:
         """Sim time (ns) at which a message sent at wall time ``source_ns`` was sent: the tick of

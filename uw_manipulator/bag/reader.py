@@ -9,6 +9,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
+from uw_manipulator import names
 from uw_manipulator.bag import BagError
 
 
@@ -102,17 +103,17 @@ def read_run(path):
 
     states, refs, cmds, internals, controller = [], {}, [], [], None
     for topic, _, msg in decode_messages(path):
-        if topic == "/joint_states":
-            names = list(msg.name)
-            idx = [names.index("joint1"), names.index("joint2")]
+        if topic == names.resolve(names.JOINT_STATES):
+            joints = list(msg.name)
+            idx = [joints.index(j) for j in names.JOINT_NAMES]
             states.append((stamp_ns(msg.header.stamp), [msg.position[i] for i in idx],
                            [msg.velocity[i] for i in idx],
                            [msg.effort[i] for i in idx] if len(msg.effort) else [np.nan] * 2))
-        elif topic == "/reference_trajectory":
+        elif topic == names.resolve(names.REFERENCE):
             pt = msg.points[0]
             refs[stamp_ns(msg.header.stamp)] = (list(pt.positions), list(pt.velocities),
                                            list(pt.accelerations) or [0.0, 0.0])
-        elif topic == "/effort_controller/commands":
+        elif topic == names.resolve(names.COMMANDS):
             cmds.append(list(msg.data))
         elif topic.endswith("/internals"):
             controller = topic.strip("/").split("/")[0]

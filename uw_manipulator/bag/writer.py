@@ -48,6 +48,8 @@ class BagWriter:
     chunk_size: int = 256 * 1024
     min_free_bytes: int = 64 * 1024 * 1024
     topics: dict = field(default_factory=dict)
+    #: Written into metadata.yaml's ``custom_data`` (values as strings).
+    custom_data: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.path = Path(self.path)
@@ -119,6 +121,30 @@ class BagWriter:
             self.t_first = int(log_time)
         self.t_last = max(self.t_last, int(log_time))
 
+    def write_many(self, entries) -> None:
+        """Append serialized messages ``(topic info, data, log_time, publish_time)``, in order:
+        the recorder's batch, with the least Python per message.
+
+        Raises
+        ------
+        BagError
+            When the file system refuses the data.
+        """
+        add = self._writer.add_message
+        t_first, t_last = self.t_first, self.t_last
+        try:
+            for info, data, log_time, publish_time in entries:
+                add(info.channel_id, log_time, data, publish_time, info.count)
+                info.count += 1
+                if t_first is None or log_time < t_first:
+                    t_first = log_time
+                if log_time > t_last:
+                    t_last = log_time
+        except OSError as exc:
+            raise self._failed(exc) from None
+        finally:
+            self.t_first, self.t_last = t_first, t_last
+
     def flush(self):
         """Push the open chunk to disk (crash safety) and refresh metadata.yaml."""
         try:
@@ -152,13 +178,14 @@ class BagWriter:
     def write_metadata(self):
         counts = [(t.name, t.msgtype, t.qos, t.count) for t in self.topics.values()]
         write_metadata(self.path, [self.file.name], counts, self.t_first or 0,
-                       self.t_last - (self.t_first or 0), self.compression)
+                       self.t_last - (self.t_first or 0), self.compression, self.custom_data)
 
 
 
 def write_metadata(path: Path, files: list[str], topics, start: int, duration: int,
-                   compression: str = "none"):
-    """metadata.yaml of rosbag2 version 9 (Jazzy). ``topics``: (name, type, qos, count)."""
+                   compression: str = "none", custom_data: dict | None = None):
+    """metadata.yaml of rosbag2 version 9 (Jazzy). ``topics``: (name, type, qos, count);
+    ``custom_data``: extra string entries (rosbag2's map<string, string>)."""
     total = sum(t[3] for t in topics)
     info = {
         "version": 9,
@@ -177,7 +204,8 @@ def write_metadata(path: Path, files: list[str], topics, start: int, duration: i
         "files": [{"path": f, "starting_time": {"nanoseconds_since_epoch": int(start)},
                    "duration": {"nanoseconds": int(duration)}, "message_count": total}
                   for f in files],
-        "custom_data": {"writer": "uw_manipulator", "chunk_compression": compression},
+        "custom_data": {"writer": "uw_manipulator", "chunk_compression": compression,
+                        **{str(k): str(v) for k, v in (custom_data or {}).items()}},
         "ros_distro": "jazzy",
     }
     tmp = Path(path) / "metadata.yaml.tmp"

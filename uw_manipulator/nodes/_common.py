@@ -39,6 +39,12 @@ STEADY = ClockType.STEADY_TIME
 #: How long a stopping node waits for its subscribers to acknowledge what it published (s):
 #: samples a lagging reader missed are resent only after Fast DDS's next heartbeat (3 s).
 ACK_TIMEOUT_S = 8.0
+#: How often controllers and trajectory check that their input has a single source (wall s),
+#: and how long a second source is tolerated once the node runs (wall s).
+SOURCE_CHECK_S = 0.1
+SOLE_SOURCE_GRACE_S = 2.0
+#: A teardown that takes longer than this is reported with a traceback and exit code 1.
+TEARDOWN_GUARD_S = 10.0
 #: Readiness flags: a late subscriber still gets the last value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -90,6 +96,9 @@ class SchemaNode(Node):
 
     def __init__(self, node_name: str, schema_name: str | None = None, **kw):
         super().__init__(node_name, **kw)
+        # Parameters rclpy declares itself (use_sim_time, start_type_description_service):
+        # a reloaded `ros2 param dump` holds them, and they are not foreign.
+        rclpy_own = set(self._parameters)
         self._schema = config.schema(schema_name or node_name)
         overrides = {name: _from_ros(p.value) for name, p in self._parameter_overrides.items()}
         values = {}
@@ -109,7 +118,8 @@ class SchemaNode(Node):
                                        ignore_override=True)
         # Names another node declares usually come from a shared '/**' section: not typos.
         known_anywhere = {p.name for ps in config.SCHEMAS.values() for p in ps}
-        unknown = sorted(set(overrides) - known_anywhere - {"use_sim_time"})
+        unknown = sorted(n for n in set(overrides) - known_anywhere - rclpy_own
+                         if not n.startswith("qos_overrides."))
         if unknown:
             self.get_logger().warning(f"ignoring parameters this node does not have: "
                                       f"{', '.join(unknown)}")
@@ -183,6 +193,40 @@ class SchemaNode(Node):
                 self.destroy_timer(timer)
         timer = self.wall_timer(0.02, check)
 
+    def follow_plant(self, on_finished) -> None:
+        """Call ``on_finished()`` once the plant announces the end of its run (latched
+        ``plant/finished``), if ``stop_with_plant`` is set."""
+        if not self.values.get("stop_with_plant", False):
+            return
+
+        def on_msg(msg: Bool):
+            if msg.data:
+                on_finished()
+        self.finished_sub = self.create_subscription(Bool, names.plant_finished_relative(),
+                                                     on_msg, LATCHED_QOS)
+
+    def watch_single_source(self, sub, what: str) -> None:
+        """End the node (exit 1) when ``sub`` has had more than one publisher for
+        ``SOLE_SOURCE_GRACE_S``: two graphs on one ROS domain would otherwise mix their data
+        unnoticed.  (A plant started by hand beside a running graph refuses itself at once; the
+        grace lets the graph that was there first go on.)"""
+        since = []
+
+        def check():
+            infos = self.get_publishers_info_by_topic(sub.topic_name)
+            if len(infos) <= 1:
+                since.clear()
+                return
+            if not since:
+                since.append(time.monotonic())
+            if time.monotonic() - since[0] >= SOLE_SOURCE_GRACE_S:
+                nodes = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos})
+                raise NodeFinished(
+                    1, f"error: {what} from {len(infos)} publishers on {sub.topic_name} "
+                       f"({', '.join(nodes)}): another graph shares ROS_DOMAIN_ID "
+                       f"{self.context.get_domain_id()}; give each graph its own domain")
+        self.wall_timer(SOURCE_CHECK_S, check)
+
     def subscribers_reached(self, pub, at_least: int = 0) -> tuple[int, int]:
         """(matched, shown) for publisher ``pub``: the subscriptions its writer has matched and
         those the graph shows on its topic (at least ``at_least``).  A subscriber's match of our
@@ -220,24 +264,33 @@ class SchemaNode(Node):
             self._sim_tick.clock = stamp
             ts.clock_callback(self._sim_tick)
 
-    def wait_for_acks(self, timeout: float) -> list[str]:
+    def wait_for_acks(self, timeout: float, serve=None) -> list[str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
         acknowledged what this node published; the topics still unacknowledged.
 
-        A node that exits right after its last publish takes with it whatever a slow
-        subscriber (a lagging recorder) had not received yet: a reliable writer keeps resending
-        only while it lives.
+        Returns at once when everything is acknowledged already (the normal end of a run); only
+        a subscriber that really lags (a frozen recorder) makes it wait.  A node that exits
+        right after its last publish would take with it whatever such a subscriber had not
+        received yet: a reliable writer resends only while it lives.  ``serve()``, called
+        between checks, keeps the node's services answering meanwhile.
         """
         end = time.monotonic() + timeout
-        missing = []
-        for pub in list(self.publishers):
-            left = max(0.0, end - time.monotonic())
-            try:
-                if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
-                    missing.append(pub.topic_name)
-            except Exception:  # a publisher destroyed meanwhile has nothing to wait for
-                continue
-        return missing
+        pending = list(self.publishers)
+        slice_ = Duration(nanoseconds=1_000_000)
+        while pending:
+            still = []
+            for pub in pending:
+                try:
+                    if not pub.wait_for_all_acked(slice_):
+                        still.append(pub)
+                except Exception:  # destroyed meanwhile: nothing to wait for
+                    continue
+            pending = still
+            if not pending or time.monotonic() >= end:
+                break
+            if serve is not None:
+                serve()
+        return [p.topic_name for p in pending]
 
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
@@ -250,15 +303,17 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     0 after SIGINT/SIGTERM or a normal finish, 1 for a start-up error or a :class:`NodeFinished`
     with code 1.  Errors print one line on stderr.  Signals are taken by
     :class:`~uw_manipulator.nodes._spin.SignalStop`, so the node is always torn down by this
-    thread alone, after the callback it was in has finished.
+    thread alone, after the callback it was in has finished.  A node may define
+    ``after_round()``, run after every wait of its loop.
     """
     stop = _spin.SignalStop()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node = loop = None
     code = 0
     try:
         node = factory()
-        _spin.spin(node, stop)
+        loop = _spin.WaitLoop(node, stop)
+        loop.spin(getattr(node, "after_round", None))
     except StartupError as exc:
         name = name or getattr(factory, "NODE_NAME", "node")
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
@@ -275,19 +330,34 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         code = 1
     finally:
         if node is not None:
-            try:
-                node.on_shutdown()
-            except Exception as exc:  # a failing clean-up must not hide the exit status
-                print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr)
-                code = code or 1
-            missing = node.wait_for_acks(ACK_TIMEOUT_S)
-            if missing:
-                print(f"[{node.get_name()}] not acknowledged by every subscriber within "
-                      f"{ACK_TIMEOUT_S:g} s: {', '.join(missing)}", file=sys.stderr, flush=True)
-            if stop.requested:
-                # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1)
-                # rather than hang the graph's stop.
-                faulthandler.dump_traceback_later(10.0, exit=True)
-            node.destroy_node()
+            code = _teardown(node, loop, code)
         rclpy.try_shutdown()
+    return code
+
+
+def _teardown(node: SchemaNode, loop, code: int) -> int:
+    """Clean-up, acknowledgements (services still answered), then the node's entities."""
+    try:
+        node.on_shutdown()
+    except Exception as exc:  # a failing clean-up must not hide the exit status
+        print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr, flush=True)
+        code = code or 1
+    serve = loop.serve_services if loop is not None else None
+    missing = node.wait_for_acks(ACK_TIMEOUT_S, serve)
+    if missing:
+        print(f"[{node.get_name()}] not acknowledged by every subscriber within "
+              f"{ACK_TIMEOUT_S:g} s: {', '.join(missing)}", file=sys.stderr, flush=True)
+    # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1) rather
+    # than hang the graph's stop.
+    faulthandler.dump_traceback_later(TEARDOWN_GUARD_S, exit=True)
+    try:
+        if serve is not None:
+            serve()             # the last requests that reached us get their answer
+        for srv in list(node.services):
+            node.destroy_service(srv)
+        if loop is not None:
+            loop.destroy()
+        node.destroy_node()
+    finally:
+        faulthandler.cancel_dump_traceback_later()
     return code

@@ -61,6 +61,30 @@ def take_one(sub) -> bool:
     return True
 
 
+def take_all(sub, limit: int = 100_000) -> int:
+    """Run ``sub``'s callback on every message it holds (at most ``limit``); how many.
+
+    A wake-up then serves a whole burst: one wait per burst instead of one per message."""
+    n = 0
+    while n < limit and take_one(sub):
+        n += 1
+    return n
+
+
+def _serve(srv) -> int:
+    """Take and answer every pending request of service ``srv``; how many."""
+    n = 0
+    while True:
+        try:
+            request, header = srv.handle.service_take_request(srv.srv_type.Request)
+        except (InvalidHandle, TypeError):
+            return n
+        if header is None:
+            return n
+        srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
+        n += 1
+
+
 class SignalStop:
     """SIGINT and SIGTERM, seen by a watcher thread through Python's signal wake-up fd.
 
@@ -240,21 +264,35 @@ class WaitLoop:
             sub = self._subs.get(ptr)
             if sub is None:
                 continue
-            take_one(sub)
+            take_all(sub)
         for ptr in ready_v:
             srv = self._services.get(ptr)
-            if srv is None:
-                continue
-            try:
-                request, header = srv.handle.service_take_request(srv.srv_type.Request)
-            except InvalidHandle:
-                continue
-            if header is not None:
-                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
+            if srv is not None:
+                _serve(srv)
         for ptr in ready_g:
             gc = self._guards.get(ptr)
             if gc is not None and gc.callback is not None:
                 gc.callback()
+
+    def serve_services(self, timeout_ns: int = 0) -> int:
+        """Answer every service request waiting now (or arriving within ``timeout_ns``),
+        without running any other callback; how many were answered.
+
+        A node that is finishing (waiting for acknowledgements) keeps answering parameter
+        requests this way: a client that found the service gets a reply, never silence."""
+        services = tuple(self.node.services)
+        if not services:
+            return 0
+        ws = _rclpy.WaitSet(0, 1, 0, 0, len(services), 0, self.context.handle)
+        try:
+            for srv in services:
+                ws.add_service(srv.handle)
+            ws.add_guard_condition(self._wake.handle)
+        except InvalidHandle:
+            return 0
+        ws.wait(timeout_ns)
+        ready = set(ws.get_ready_entities("service"))
+        return sum(_serve(srv) for srv in services if srv.handle.pointer in ready)
 
     def wake(self) -> None:
         """End the current wait early (safe from any thread)."""
@@ -263,13 +301,18 @@ class WaitLoop:
         except InvalidHandle:
             pass
 
-    def spin(self) -> None:
-        """Run callbacks until a stop signal or the end of the context."""
+    def spin(self, after_round=None) -> None:
+        """Run callbacks until a stop signal or the end of the context.
+
+        ``after_round()``, if given, runs after every wait and its callbacks (the recorder
+        writes the batch it has just taken)."""
         if self.stop is not None and not self.stop.attach(self):
             return
         try:
             while self.context.ok() and not (self.stop is not None and self.stop.requested):
                 self.spin_once()
+                if after_round is not None:
+                    after_round()
         finally:
             if self.stop is not None:
                 self.stop.detach()

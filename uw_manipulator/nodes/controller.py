@@ -7,9 +7,11 @@ and its internals on ``~/internals``.
 from __future__ import annotations
 
 import math
+import time
 from collections import OrderedDict
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
@@ -17,11 +19,15 @@ from trajectory_msgs.msg import JointTrajectory
 from uw_manipulator import config, names
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
-                                          STATE_TOPIC, SchemaNode, StartupError, run_node)
-from uw_manipulator.simtime import stamp_ns
+                                          STATE_TOPIC, NodeFinished, SchemaNode, StartupError,
+                                          run_node)
+from uw_manipulator.simtime import ns_to_s, stamp_ns
 
 #: Unpaired states or references kept while waiting for their partner.
 MAX_PENDING = 1000
+#: A state waiting this long for its reference (wall s) is reported on diagnostics.
+PAIRING_WARN_S = 0.5
+PAIRING_CHECK_S = 0.1
 
 
 def _finite(values, n) -> bool:
@@ -46,12 +52,22 @@ class ControllerNode(SchemaNode):
         self.last_ns = -1
         self.rejected = 0
         self.cmd_pub = self.create_publisher(Float64MultiArray, CMD_TOPIC, DATA_QOS)
-        self.int_pub = self.create_publisher(Float64MultiArray, "~/internals", DATA_QOS)
+        self.int_pub = self.create_publisher(Float64MultiArray, names.INTERNALS, DATA_QOS)
         subs = [self.create_subscription(JointState, STATE_TOPIC, self.on_state, DATA_QOS),
                 self.create_subscription(JointTrajectory, REF_TOPIC, self.on_reference,
                                          DATA_QOS)]
-        self.signal_ready_when_connected(subs, f"{STATE_TOPIC} and {REF_TOPIC}",
+        self.refs_topic = subs[1].topic_name
+        self.signal_ready_when_connected(subs, f"{subs[0].topic_name} and {subs[1].topic_name}",
                                          publishers=[self.cmd_pub, self.int_pub])
+        self.watch_single_source(subs[0], "states")
+        self.follow_plant(self.on_plant_finished)
+        self.answered = 0
+        # A state held without its reference is reported on diagnostics, where a plant
+        # waiting for the command finds the reason.
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+        self.unpaired_since: float | None = None
+        self.reported = False
+        self.wall_timer(PAIRING_CHECK_S, self.check_pairing)
         # A state is stamped with its clock tick: the node's sim clock follows the states, which
         # spares a /clock wake-up on the lockstep critical path.
         self.take_over_sim_clock()
@@ -64,23 +80,41 @@ class ControllerNode(SchemaNode):
         self.get_logger().info(f"{kind} controller, dt={self.values['dt']:g} s, gains "
                                f"{self.controller.gains()}")
 
+    def on_plant_finished(self):
+        raise NodeFinished(0, f"the plant finished its run; {self.answered} states answered")
+
     def reject(self, what: str, why: str):
         self.rejected += 1
         self.warn_throttled(what, f"rejected {what}: {why} ({self.rejected} rejected so far)")
 
     def on_state(self, msg: JointState):
         if list(msg.name) != list(JOINT_NAMES):
-            names = list(msg.name)
-            if sorted(names) != sorted(JOINT_NAMES):
-                return self.reject("joint state", f"names {names}, need {list(JOINT_NAMES)}")
+            got = list(msg.name)
+            if sorted(got) != sorted(JOINT_NAMES):
+                return self.reject("joint state", f"names {got}, need {list(JOINT_NAMES)}")
         if not (_finite(msg.position, len(msg.name)) and _finite(msg.velocity, len(msg.name))):
             return self.reject("joint state", f"{len(msg.position)} positions and "
                                               f"{len(msg.velocity)} velocities, need 2 finite each")
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns < self.last_ns:
+            self.new_run(t_ns)
         self.set_sim_time(msg.header.stamp)
         idx = [list(msg.name).index(n) for n in JOINT_NAMES]
         q = np.array([msg.position[i] for i in idx])
         dq = np.array([msg.velocity[i] for i in idx])
-        self.offer(self.states, stamp_ns(msg.header.stamp), (q, dq))
+        self.offer(self.states, t_ns, (q, dq))
+
+    def new_run(self, t_ns: int):
+        """A state older than the last one answered: a plant started again.  Forget the
+        controller's memory (∫e, previous s) and what belonged to the old run: states, and
+        references sent ahead for it (stamped after its last state)."""
+        self.get_logger().info(f"sim time went back from {ns_to_s(self.last_ns):.6f} s to "
+                               f"{ns_to_s(t_ns):.6f} s: a new run, controller reset")
+        self.controller.reset()
+        self.states.clear()
+        for k in [k for k in self.refs if k > self.last_ns or k < t_ns]:
+            del self.refs[k]
+        self.last_ns = -1
 
     def on_reference(self, msg: JointTrajectory):
         if list(msg.joint_names) != list(JOINT_NAMES) or len(msg.points) != 1:
@@ -94,14 +128,41 @@ class ControllerNode(SchemaNode):
         self.offer(self.refs, stamp_ns(msg.header.stamp),
                    (np.array(pt.positions), np.array(pt.velocities), np.array(acc)))
 
+    def check_pairing(self):
+        waiting = self.unpaired_since is not None and \
+            time.monotonic() - self.unpaired_since > PAIRING_WARN_S
+        if waiting and not self.reported:
+            t_state = next(reversed(self.states), None)
+            latest = max(self.refs) if self.refs else None
+            self.report(DiagnosticStatus.WARN,
+                        f"holding the state at t={ns_to_s(t_state or 0):.6f} s without a "
+                        f"reference of that stamp on {self.refs_topic} (latest reference: "
+                        + (f"t={ns_to_s(latest):.6f} s)" if latest is not None else "none)"))
+        elif self.reported and not waiting:
+            self.report(DiagnosticStatus.OK, "every state paired with its reference")
+
+    def report(self, level, message: str):
+        self.reported = level != DiagnosticStatus.OK
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: pairing",
+                                  message=message, hardware_id="uw_manipulator")
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+        if self.reported:
+            self.get_logger().warning(message)
+
     def offer(self, store: OrderedDict, t_ns: int, item):
-        if t_ns <= self.last_ns:
+        if t_ns <= self.last_ns and store is self.states:
             return                           # already answered (a repeated message)
+        # A reference stamped before the last answered state may belong to a new run whose
+        # first state is still on its way: keep it (old ones are pruned at the next reply).
         store[t_ns] = item
         while len(store) > MAX_PENDING:
             store.popitem(last=False)
         if t_ns in self.states and t_ns in self.refs:
             self.reply(t_ns)
+        elif store is self.states and self.unpaired_since is None:
+            self.unpaired_since = time.monotonic()
 
     def reply(self, t_ns: int):
         q, dq = self.states.pop(t_ns)
@@ -111,6 +172,8 @@ class ControllerNode(SchemaNode):
             for k in [k for k in store if k < t_ns]:
                 del store[k]
         self.last_ns = t_ns
+        self.answered += 1
+        self.unpaired_since = None
         tau = self.controller.compute(q, dq, qd, dqd, ddqd)
         # Internals before the command: sent after it they could leave after the plant's next
         # tick, and a recorder would log them at step k or k+1 depending on that race.

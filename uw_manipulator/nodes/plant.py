@@ -12,25 +12,29 @@ import time
 from collections import deque
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
-from uw_manipulator import config
+from uw_manipulator import config, names
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
-                                          LATCHED_QOS, REF_TOPIC, STATE_TOPIC, NodeFinished,
+                                          LATCHED_QOS, REF_TOPIC, SOLE_SOURCE_GRACE_S,
+                                          STATE_TOPIC, NodeFinished,
                                           SchemaNode, StartupError, run_node)
 from uw_manipulator.simtime import set_stamp, steps_for
 from uw_manipulator.simulator import PlantStepper
 
 BREAKDOWN_ROWS = ("drag", "added_mass", "net_weight")
 LATENCY_WINDOW = 100000
-#: Grace period after the graph looks complete (the ready flags make it safe; this only covers
-#: nodes that publish none, as in a hand-made graph).
+#: Grace period after the graph looks complete when no ready flags are awaited (a hand-made
+#: graph); with ``wait_for`` the flags make it safe to start at once.
 SETTLE_S = 0.2
+#: How often the plant looks at the graph before the first step, and while it runs (wall s).
+STARTUP_POLL_S = 0.01
+WATCH_S = 0.05
 
 
 def breakdown_msg(rows) -> Float64MultiArray:
@@ -69,33 +73,44 @@ class PlantNode(SchemaNode):
         self.waiting = False
         self.started = False
         self.ready_since = None
+        self.intruder_since: float | None = None
         self.t_start_wall = time.monotonic()
         self.next_marker_ns = 0
 
         self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, DATA_QOS)
         self.state_pub = self.create_publisher(JointState, STATE_TOPIC, DATA_QOS)
-        self.breakdown_pub = self.create_publisher(Float64MultiArray, "~/torque_breakdown",
+        self.breakdown_pub = self.create_publisher(Float64MultiArray, names.TORQUE_BREAKDOWN,
                                                    DATA_QOS)
-        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", 10)
-        self.stats_pub = self.create_publisher(DiagnosticStatus, "~/stats", 10)
+        self.marker_pub = self.create_publisher(MarkerArray, names.MARKERS, 10)
+        self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, 10)
+        # The orderly end of a run: latched, so a node that looks late still learns it.
+        self.finished_pub = self.create_publisher(Bool, names.FINISHED, LATCHED_QOS)
+        # The plant does not subscribe to references; it only looks whether a trajectory is
+        # there, on the name a node of its namespace would use.
+        self.ref_topic = self.resolve_topic_name(REF_TOPIC)
         self.cmd_sub = self.create_subscription(Float64MultiArray, CMD_TOPIC, self.on_command,
                                                 DATA_QOS)
         self.pending_ready = {t for t in v["wait_for"] if t}
         for topic in self.pending_ready:
             self.create_subscription(Bool, topic, lambda m, t=topic: self.on_ready(t, m),
                                      LATCHED_QOS)
+        # What the controllers report (a state held without its reference): the reason a
+        # command does not come, for the timeout message.
+        self.reports: dict[str, DiagnosticStatus] = {}
+        self.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self.on_diagnostics, 10)
         self.take_over_sim_clock()      # the plant makes /clock: no need to read it back
         self._clock_msg = Clock()
         self._state_msg = JointState()
         self._state_msg.name = list(JOINT_NAMES)
         self._breakdown = breakdown_msg(BREAKDOWN_ROWS)
-        self.watchdog = self.wall_timer(0.05, self.on_watchdog)
+        self.watchdog = self.wall_timer(STARTUP_POLL_S, self.on_watchdog)
         self.stats_timer = self.wall_timer(v["stats_period"], self.publish_stats) \
             if v["stats_period"] > 0 else None
         self.rt_timer = None
         self.get_logger().info(
             f"{v['mode']} plant, dt={self.stepper.dt:g} s, {self.stepper.substeps} RK4 "
-            f"substeps, duration={v['duration']:g} s; waiting for a controller on {CMD_TOPIC}")
+            f"substeps, duration={v['duration']:g} s; waiting for a controller on "
+            f"{self.cmd_sub.topic_name}")
 
     # -- start-up -------------------------------------------------------------------------
     def on_ready(self, topic: str, msg: Bool):
@@ -112,17 +127,21 @@ class PlantNode(SchemaNode):
                 and self.cmd_sub.get_publisher_count() >= 1
                 and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
                 and self.reaches_graph(self.clock_pub, at_least=1)
-                and self.count_publishers(REF_TOPIC) >= 1
-                # Our ~/ topics reach a recorder from the first step too.
+                and self.count_publishers(self.ref_topic) >= 1
+                # Every state and our ~/ topics reach each subscriber (a recorder, a test
+                # probe) from the first step on.
+                and self.reaches_graph(self.state_pub)
                 and self.reaches_graph(self.breakdown_pub)
                 and self.reaches_graph(self.marker_pub))
 
     def on_watchdog(self):
         now = time.monotonic()
+        self.check_sole_source()
         if not self.started:
             if self.graph_ready():
                 self.ready_since = self.ready_since or now
-                if now - self.ready_since >= SETTLE_S:
+                settle = 0.0 if any(self.values["wait_for"]) else SETTLE_S
+                if now - self.ready_since >= settle:
                     self.start()
             else:
                 self.ready_since = None
@@ -132,35 +151,74 @@ class PlantNode(SchemaNode):
         if self.lockstep:
             n_pub = self.cmd_sub.get_publisher_count()
             if n_pub > 1:
-                raise NodeFinished(1, f"error: {n_pub} publishers on {CMD_TOPIC}; lockstep needs "
-                                      "exactly one controller")
+                raise NodeFinished(1, f"error: {n_pub} publishers on {self.cmd_sub.topic_name}; "
+                                      "lockstep needs exactly one controller")
             if self.waiting and now - self.t_sent > self.values["command_timeout"]:
                 raise NodeFinished(
                     1, f"error: no command for the state at t={self.stepper.t:.6f} s (step "
                        f"{self.stepper.k}) within command_timeout={self.values['command_timeout']}"
                        f" s; {self.missing_description()}")
 
+    def check_sole_source(self):
+        """End with exit 1 when another node publishes our /clock or state topic: a second
+        graph on the same ROS domain would otherwise be mixed into this one's data.
+
+        Before the first step the plant refuses at once.  A plant already stepping gives the
+        other node ``SOLE_SOURCE_GRACE_S`` to refuse in turn (a plant started by hand beside a
+        running graph does, as it starts), so that the graph that was there first survives."""
+        others = []
+        for pub in (self.clock_pub, self.state_pub):
+            infos = self.get_publishers_info_by_topic(pub.topic_name)
+            if len(infos) > 1:          # ours and another (which may have our very name)
+                me = f"{self.get_namespace().rstrip('/')}/{self.get_name()}"
+                nodes = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+                if me in nodes:
+                    nodes.remove(me)
+                others.append((pub.topic_name, nodes[0] if nodes else "another node"))
+        if not others:
+            self.intruder_since = None
+            return
+        now = time.monotonic()
+        self.intruder_since = self.intruder_since or now
+        if self.started and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
+            return
+        topic, node = others[0]
+        raise NodeFinished(
+            1, f"error: {node} also publishes {topic}: another graph shares ROS_DOMAIN_ID "
+               f"{self.context.get_domain_id()}; give each graph its own domain "
+               "(uw-manipulator run --domain-id N, or ROS_DOMAIN_ID)")
+
+    def on_diagnostics(self, msg: DiagnosticArray):
+        for st in msg.status:
+            self.reports[st.name] = st
+
     def missing_description(self) -> str:
         parts = []
         n_cmd = self.cmd_sub.get_publisher_count()
         if n_cmd == 0:
-            parts.append(f"no controller publishes on {CMD_TOPIC}")
-        if self.count_publishers(REF_TOPIC) == 0:
-            parts.append(f"no trajectory publishes on {REF_TOPIC}")
+            parts.append(f"no controller publishes on {self.cmd_sub.topic_name}")
+        if self.count_publishers(self.ref_topic) == 0:
+            parts.append(f"no trajectory publishes on {self.ref_topic}")
         if self.pending_ready:
             parts.append(f"not ready: {', '.join(sorted(self.pending_ready))}")
         n_sub = self.state_pub.get_subscription_count()
         if n_sub < self.values["startup_subscribers"]:
             parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
-                         f"on {STATE_TOPIC}")
+                         f"on {self.state_pub.topic_name}")
         matched, needed = self.clock_reaches()
         if matched < needed:
-            parts.append(f"{CLOCK_TOPIC} reaches {matched} of {needed} subscribers")
-        return "; ".join(parts) or "the controller stopped replying"
+            parts.append(f"{self.clock_pub.topic_name} reaches {matched} of {needed} subscribers")
+        for name, st in sorted(self.reports.items()):
+            if st.level != DiagnosticStatus.OK:
+                parts.append(f"{name.split(':')[0]} reports: {st.message}")
+        return "; ".join(parts) or ("the controller stopped replying (it reports nothing "
+                                    "missing)")
 
     def start(self):
         self.started = True
         self.t_start_wall = time.monotonic()
+        self.destroy_timer(self.watchdog)
+        self.watchdog = self.wall_timer(WATCH_S, self.on_watchdog)
         self.get_logger().info("graph complete, stepping")
         if self.lockstep:
             self.publish_state()
@@ -209,9 +267,17 @@ class PlantNode(SchemaNode):
             raise NodeFinished(1, f"error: the state diverged at t={self.stepper.t:.6f} s "
                                   f"({self.stepper.x.tolist()})")
         if self.n_steps is not None and self.stepper.k >= self.n_steps:
-            self.publish_stats()
-            raise NodeFinished(0, self.summary())
+            self.finish()
         self.publish_state()
+
+    def finish(self):
+        """The run reached ``duration``: final statistics, then the latched announcement on
+        ``~/finished`` that ends the other nodes of the graph (their exit 0, no signal)."""
+        self.waiting = False
+        self.publish_stats()
+        self.finished_pub.publish(Bool(data=True))
+        raise NodeFinished(0, self.summary())
+
 
     def check_command(self, msg) -> np.ndarray | None:
         data = msg.data
@@ -226,7 +292,7 @@ class PlantNode(SchemaNode):
         if reason is None:
             return np.array(data, dtype=float)
         self.rejected += 1
-        self.warn_throttled("bad_cmd", f"rejected command on {CMD_TOPIC}: {reason} "
+        self.warn_throttled("bad_cmd", f"rejected command on {self.cmd_sub.topic_name}: {reason} "
                                        f"({self.rejected} rejected so far)")
         return None
 

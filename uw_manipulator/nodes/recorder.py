@@ -2,32 +2,59 @@
 
 Topics given in ``subscribe_at_start`` are subscribed to at once; others are found by looking at
 the graph every ``discovery_period`` and subscribed to with a QoS compatible with their
-publishers.  The log time of a message is the simulation time at which it was sent (the latest
-``/clock`` sent before it, :class:`~uw_manipulator.bag.LogClock`), the same on every rerun of a
-lockstep study.  SIGINT/SIGTERM finalise the bag; after ``kill -9`` the flushed chunks stay readable
-and ``uw-manipulator bag-repair`` restores summary and metadata.
+publishers.  Every wake-up takes all that the subscriptions hold, and the batch is written
+together (at most one batch per ``batch_period``), so the per-message cost is a take, a
+log-time lookup and an append.
+
+The log time of a message is the simulation time at which it was sent (the latest ``/clock``
+sent before it, :class:`~uw_manipulator.bag.logtime.LogClock`), the same on every rerun of a
+lockstep study; a message waits in memory until a later tick makes that time final.  Gaps in the
+writers' sequence numbers are counted as lost messages (:mod:`uw_manipulator.bag.loss`) and
+reported on ``~/stats``, in the last log line and in ``metadata.yaml``.
+
+The recorder ends by itself once the plant announces the end of its run (``plant/finished``)
+and the other publishers of the recorded topics have left (each leaves once it has our
+acknowledgement of everything it sent), or on SIGINT/SIGTERM; either way it records what has
+reached it and closes the bag.  After ``kill -9`` the flushed chunks stay readable and
+``uw-manipulator bag-repair`` restores summary and metadata.
 """
 
 from __future__ import annotations
 
 import importlib
+import json
 import re
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
-from rosgraph_msgs.msg import Clock
 
-from uw_manipulator.bag import BagError, BagWriter, LogClock, cdr_stamp_ns, qos_yaml
-from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
-                                          run_node)
-from uw_manipulator.nodes._spin import take_one
-from uw_manipulator.simtime import stamp_ns
+from uw_manipulator import names
+from uw_manipulator.bag import BagError
+from uw_manipulator.bag.logtime import LogClock, cdr_stamp_ns
+from uw_manipulator.bag.loss import SequenceTracker
+from uw_manipulator.bag.schema import qos_yaml
+from uw_manipulator.bag.writer import BagWriter
+from uw_manipulator.nodes._common import NodeFinished, SchemaNode, StartupError, run_node
+from uw_manipulator.nodes._spin import take_all
+from uw_manipulator.simtime import set_stamp
+
+#: Topics whose every message comes from one node in a sound graph: a second publisher means
+#: another graph shares the ROS domain, and the bag is marked.
+SOLE_SOURCE = (names.CLOCK, names.JOINT_STATES)
 
 
-#: Longest a stopping recorder spends recording what it had not taken yet (s).
-DRAIN_TIMEOUT_S = 10.0
+class _Topic:
+    """What the recorder keeps per recorded topic."""
+
+    __slots__ = ("name", "info", "stamped", "is_clock", "tracker", "sub", "sources")
+
+    def __init__(self, name, info, stamped, is_clock):
+        self.name, self.info, self.stamped, self.is_clock = name, info, stamped, is_clock
+        self.tracker = SequenceTracker()
+        self.sub = None
+        self.sources: list[str] = []
 
 
 class RecorderNode(SchemaNode):
@@ -49,23 +76,37 @@ class RecorderNode(SchemaNode):
         except re.error as exc:
             raise StartupError(f"bad regular expression: {exc}") from None
         self.explicit = {t for t in v["topics"] if t}
-        self.subs = {}
+        self.topics: dict[str, _Topic] = {}
         self.log_clock = LogClock(round(v["max_stamp_lead"] * 1e9))
+        self.max_hold_ns = round(v["max_hold"] * 1e9)
+        self.batch_period = v["batch_period"]
+        self.inbox: list = []           # (topic, data, info) taken since the last round
+        self.pending: list = []         # (topic, data, source ns, stamp, wall ns) unsettled
+        self.sim_ns = 0                 # the latest tick
+        self.round_start = 0.0
+        self.finishing_since: float | None = None
+        self._sole_topics = {names.CLOCK, self.resolve_topic_name(names.JOINT_STATES)}
         for entry in (e for e in v["subscribe_at_start"] if e):
             topic, sep, msgtype = entry.partition("=")
             if not sep:
                 raise StartupError(f"subscribe_at_start entry {entry!r} is not topic=type")
-            self.subscribe(topic, msgtype, qos_yaml(), QoSProfile(depth=1000))
-        if self.subs:
-            self.signal_ready_when_connected(self.subs.values(),
-                                             f"{len(self.subs)} topics have publishers")
+            self.subscribe(topic, msgtype, reliable=True, latched=False)
+        self.ready_subs = [t.sub for t in self.topics.values() if t.sub is not None]
+        if self.ready_subs:
+            self.signal_ready_when_connected(self.ready_subs,
+                                             f"{len(self.ready_subs)} topics have publishers")
+        self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, 10)
+        self.follow_plant(self.on_plant_finished)
         self.discover()
         if v["discovery_period"] > 0:
             self.wall_timer(v["discovery_period"], self.discover)
         if v["flush_period"] > 0:
             self.wall_timer(v["flush_period"], self.flush)
+        if v["stats_period"] > 0:
+            self.wall_timer(v["stats_period"], self.publish_stats)
         self.get_logger().info(f"recording to {self.writer.path} ({v['compression']})")
 
+    # -- topics -----------------------------------------------------------------------------
     def wanted(self, topic: str) -> bool:
         if self.exclude and self.exclude.search(topic):
             return False
@@ -74,91 +115,224 @@ class RecorderNode(SchemaNode):
         return True
 
     def discover(self):
+        """Subscribe to new topics; note how many writers each recorded topic has."""
+        me = (self.get_name(), self.get_namespace())
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.subs or not self.wanted(topic) or len(types) != 1:
+            known = self.topics.get(topic)
+            if known is None and (not self.wanted(topic) or len(types) != 1):
                 continue
-            infos = self.get_publishers_info_by_topic(topic)
+            infos = [i for i in self.get_publishers_info_by_topic(topic)
+                     if (i.node_name, i.node_namespace) != me]
+            if known is not None:
+                known.tracker.writers = max(known.tracker.writers, len(infos))
+                if topic in self._sole_topics:
+                    # Names, one per writer (two plants may both be called /plant); the most
+                    # writers seen, and their names once discovery has told them.
+                    now = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                                 for i in infos)
+                    if len(now) > len(known.sources) or (
+                            len(now) == len(known.sources)
+                            and any("_UNKNOWN_" in n for n in known.sources)):
+                        known.sources = now
+                continue
             if not infos:
                 continue
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                            for i in infos)
             latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
                           for i in infos)
-            qos = QoSProfile(depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE if reliable
-                             else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                             else DurabilityPolicy.VOLATILE)
-            self.subscribe(topic, types[0], qos_yaml(reliable, latched), qos)
+            self.subscribe(topic, types[0], reliable, latched)
 
-    def subscribe(self, topic: str, msgtype: str, offered: str, qos: QoSProfile):
+    def subscribe(self, topic: str, msgtype: str, reliable: bool, latched: bool):
         pkg, _, name = msgtype.partition("/msg/")
+        depth = self.values["depth"]
         try:
             cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-            self.writer.add_topic(topic, msgtype, offered)
+            info = self.writer.add_topic(topic, msgtype, qos_yaml(reliable, latched, depth))
         except (ImportError, AttributeError, BagError) as exc:
             self.warn_throttled(f"type:{topic}", f"cannot record {topic} ({msgtype}): {exc}", 60)
             return
-        is_clock = topic == CLOCK_TOPIC
-        if is_clock:
+        if topic == names.CLOCK:
             self.take_over_sim_clock()   # this subscription feeds the node's clock too
         fields = iter(cls.get_fields_and_field_types().items())
         stamped = next(fields, None) == ("header", "std_msgs/Header")
+        entry = _Topic(topic, info, stamped, topic == names.CLOCK)
+        qos = QoSProfile(depth=depth,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable
+                         else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                         else DurabilityPolicy.VOLATILE)
+        inbox = self.inbox
 
-        def callback(data: bytes, info: dict, topic=topic):
-            if is_clock:
-                tick = deserialize_message(data, Clock).clock
-                self.set_sim_time(tick)
-                now = stamp_ns(tick)
-                self.log_clock.tick(info["source_timestamp"], now)
-            else:
-                # Ticks sent before this message are in our /clock queue by now (one host,
-                # in order): take them first, so the log time does not depend on who was first.
-                self.take_pending_ticks()
-                sent = self.log_clock.sent_time(info["source_timestamp"])
-                if sent is None:            # before the first tick: the node's clock
-                    sent = self.get_clock().now().nanoseconds
-                now = self.log_clock.log_time(sent, cdr_stamp_ns(data) if stamped else None)
-            try:
-                self.writer.write(topic, data, now)
-            except BagError as exc:
-                raise NodeFinished(1, f"error: {exc}") from None
-        self.subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
+        def take(data: bytes, msg_info: dict):
+            inbox.append((entry, data, msg_info))
+        entry.sub = self.create_subscription(cls, topic, take, qos, raw=True)
+        self.topics[topic] = entry
         self.get_logger().info(f"subscribed to {topic} ({msgtype})")
 
-    def take_pending_ticks(self):
-        """Record every /clock message already delivered to us."""
-        sub = self.subs.get(CLOCK_TOPIC)
-        while sub is not None and take_one(sub):
-            pass
+    # -- recording --------------------------------------------------------------------------
+    def after_round(self):
+        """Log and write what this wake-up took; finish when the run is over."""
+        if self.inbox:
+            self.record(self.inbox)
+            self.inbox.clear()
+        if self.finishing_since is not None:
+            self.maybe_finish()
+        if self.batch_period > 0:
+            # Let messages gather: the next take serves them all with one wake-up.
+            rest = self.round_start + self.batch_period - time.monotonic()
+            if rest > 0:
+                time.sleep(rest)
+            self.round_start = time.monotonic()
+
+    def record(self, batch) -> None:
+        """Turn a batch of taken messages into bag entries.
+
+        Ticks first: a message is logged at the tick sent before it, and a tick of this batch
+        may settle messages of this batch or earlier ones.
+        """
+        log_clock = self.log_clock
+        pending = self.pending
+        out = []
+        now_wall = time.monotonic_ns()
+        for entry, data, info in batch:
+            entry.tracker.observe(info["publication_sequence_number"])
+            if entry.is_clock:
+                tick = cdr_stamp_ns(data)
+                log_clock.tick(info["source_timestamp"], tick)
+                self.sim_ns = tick
+                out.append((entry.info, data, tick, info["source_timestamp"]))
+            else:
+                pending.append((entry, data, info["source_timestamp"],
+                                cdr_stamp_ns(data) if entry.stamped else None, now_wall))
+        if pending:
+            self.pending = self.settle(pending, out, now_wall)
+        if out:
+            self.write(out)
+            self.advance_sim_clock()
+
+    def settle(self, pending, out, now_wall, force: bool = False) -> list:
+        """Move the messages whose log time is final (or that waited ``max_hold``, or all when
+        ``force``) from ``pending`` to ``out``; the rest."""
+        log_clock = self.log_clock
+        keep = []
+        have_clock = names.CLOCK in self.topics
+        for item in pending:
+            entry, data, src, stamp, since = item
+            if (have_clock and not force and not log_clock.settled(src)
+                    and now_wall - since < self.max_hold_ns):
+                keep.append(item)
+                continue
+            sent = log_clock.sent_time(src) if have_clock else None
+            if sent is None:                 # no tick (yet, or at all): the node's clock
+                sent = self.get_clock().now().nanoseconds
+            out.append((entry.info, data, log_clock.log_time(sent, stamp), src))
+        return keep
+
+    def write(self, out) -> None:
+        try:
+            self.writer.write_many(out)
+        except BagError as exc:
+            raise NodeFinished(1, f"error: {exc}") from None
+
+    def advance_sim_clock(self):
+        tick = self._sim_tick.clock
+        set_stamp(tick, self.sim_ns)
+        self.set_sim_time(tick)
+
+    def drain(self) -> int:
+        """Take and record everything the subscriptions hold; the number of messages."""
+        n = sum(take_all(t.sub) for t in list(self.topics.values()) if t.sub is not None)
+        if self.inbox:
+            self.record(self.inbox)
+            self.inbox.clear()
+        return n
 
     def flush(self):
         try:
+            self.writer.custom_data.update(self.loss_report())
             self.writer.flush()
         except BagError as exc:
             raise NodeFinished(1, f"error: {exc}") from None
 
-    def drain(self, timeout: float = DRAIN_TIMEOUT_S) -> int:
-        """Record what has reached our subscriptions but was not taken yet (a stop while the
-        recorder lags behind the graph); the number of messages taken."""
-        end = time.monotonic() + timeout
-        n, again = 0, True
-        while again and time.monotonic() < end:
-            again = False
-            for sub in list(self.subs.values()):
-                if take_one(sub):
-                    n += 1
-                    again = True
-        return n
+    # -- the end of a run -------------------------------------------------------------------
+    def on_plant_finished(self):
+        if self.finishing_since is None:
+            self.finishing_since = time.monotonic()
+            self.get_logger().info("the plant finished its run; recording what is left")
+
+    def others_left(self) -> bool:
+        """Whether every publisher of a recorded topic, other than us, has left."""
+        me = (self.get_name(), self.get_namespace())
+        return not any((i.node_name, i.node_namespace) != me
+                       for t in self.topics
+                       for i in self.get_publishers_info_by_topic(t))
+
+    def maybe_finish(self):
+        timed_out = time.monotonic() - self.finishing_since > self.values["finish_timeout"]
+        if not (self.others_left() or timed_out):
+            return
+        self.drain()
+        if timed_out:
+            self.get_logger().warning(
+                f"publishers still present {self.values['finish_timeout']:g} s after the plant "
+                "finished; closing the bag with what has arrived")
+        raise NodeFinished(0)
+
+    # -- reporting --------------------------------------------------------------------------
+    def loss_report(self) -> dict:
+        """metadata.yaml custom data: lost messages per topic, and topics with several sources."""
+        lost = {t.name: t.tracker.lost for t in self.topics.values()}
+        out = {"lost_messages": json.dumps(lost, sort_keys=True),
+               "lost_messages_total": sum(lost.values())}
+        early = {t.name: t.tracker.before_first for t in self.topics.values()
+                 if t.tracker.before_first}
+        if early:
+            # Sent before the first one that reached us: before we matched the writer, or
+            # lost at once; rosbag2 would not have them either.
+            out["missed_before_first"] = json.dumps(early, sort_keys=True)
+        mixed = {t.name: t.sources for t in self.topics.values() if len(t.sources) > 1}
+        if mixed:
+            out["mixed_sources"] = json.dumps(mixed, sort_keys=True)
+        return out
+
+    def publish_stats(self):
+        st = DiagnosticStatus(name="recorder", hardware_id="uw_manipulator")
+        total_lost = sum(t.tracker.lost for t in self.topics.values())
+        mixed = any(len(t.sources) > 1 for t in self.topics.values())
+        st.level = DiagnosticStatus.WARN if (total_lost or mixed) else DiagnosticStatus.OK
+        st.message = f"{sum(t.info.count for t in self.topics.values())} messages, " \
+                     f"{total_lost} lost"
+        st.values = [KeyValue(key=f"{t.name} recorded", value=str(t.info.count))
+                     for t in self.topics.values()]
+        st.values += [KeyValue(key=f"{t.name} lost", value=str(t.tracker.lost))
+                      for t in self.topics.values()]
+        st.values.append(KeyValue(key="waiting for a tick", value=str(len(self.pending))))
+        self.stats_pub.publish(st)
 
     def on_shutdown(self):
         try:
             self.drain()
+            out = []
+            self.settle(self.pending, out, time.monotonic_ns(), force=True)
+            self.pending = []
+            self.write(out)
         except NodeFinished as fin:     # the disk filled while draining
             print(f"[recorder] {fin}", file=sys.stderr, flush=True)
+        self.publish_stats()
+        self.writer.custom_data.update(self.loss_report())
         self.writer.close()
-        counts = ", ".join(f"{t.name}: {t.count}" for t in self.writer.topics.values())
-        print(f"[recorder] bag {self.writer.path} closed; {counts}", flush=True)
+        topics = self.topics.values()
+        total = sum(t.info.count for t in topics)
+        lost = sum(t.tracker.lost for t in topics)
+        counts = ", ".join(f"{t.name}: {t.info.count}" + (f" ({t.tracker.lost} lost)"
+                                                           if t.tracker.lost else "")
+                           for t in topics)
+        mixed = [t.name for t in topics if len(t.sources) > 1]
+        warn = (f"; WARNING: several publishers on {', '.join(mixed)} (another graph on this "
+                "ROS domain?)") if mixed else ""
+        print(f"[recorder] bag {self.writer.path} closed: {total} messages, {lost} lost; "
+              f"{counts}{warn}", flush=True)
 
 
 def main(args=None):

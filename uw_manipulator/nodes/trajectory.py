@@ -16,7 +16,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import config
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
-                                          SchemaNode, StartupError, run_node)
+                                          NodeFinished, SchemaNode, StartupError, run_node)
 from uw_manipulator.simtime import ns_to_s, period_ns, set_stamp, stamp_ns
 
 
@@ -33,18 +33,32 @@ class TrajectoryNode(SchemaNode):
         self.lookahead = self.values["lookahead"]
         self.pub = self.create_publisher(JointTrajectory, REF_TOPIC, DATA_QOS)
         self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS)
-        self.signal_ready_when_connected([self.sub], CLOCK_TOPIC, publishers=[self.pub])
+        self.signal_ready_when_connected([self.sub], self.sub.topic_name, publishers=[self.pub])
         self.take_over_sim_clock()
+        self.watch_single_source(self.sub, "ticks")
+        self.follow_plant(self.on_plant_finished)
         # Stamps already published that a later tick may still ask for.
         self.sent: deque[int] = deque()
+        self.last_tick = -1
+        self.n_published = 0
         self.msg = JointTrajectory()
         self.msg.joint_names = list(JOINT_NAMES)
-        self.get_logger().info(f"trajectory {self.values['preset']} on {REF_TOPIC}, "
+        self.get_logger().info(f"trajectory {self.values['preset']} on {self.pub.topic_name}, "
                                f"lookahead {self.lookahead} step(s) of {self.values['dt']:g} s")
 
+    def on_plant_finished(self):
+        raise NodeFinished(0, f"the plant finished its run; {self.n_published} references "
+                              "published")
+
     def on_clock(self, msg: Clock):
-        self.set_sim_time(msg.clock)
         t_ns = stamp_ns(msg.clock)
+        if t_ns < self.last_tick:
+            # A plant started again: a new run from its first tick.
+            self.get_logger().info(f"sim time went back from {ns_to_s(self.last_tick):.6f} s to "
+                                   f"{ns_to_s(t_ns):.6f} s: a new run, starting over")
+            self.sent.clear()
+        self.last_tick = t_ns
+        self.set_sim_time(msg.clock)
         while self.sent and self.sent[0] < t_ns:
             self.sent.popleft()
         for j in range(self.lookahead + 1):
@@ -59,6 +73,7 @@ class TrajectoryNode(SchemaNode):
         self.msg.points = [JointTrajectoryPoint(positions=pos.tolist(), velocities=vel.tolist(),
                                                 accelerations=acc.tolist())]
         self.pub.publish(self.msg)
+        self.n_published += 1
 
 
 def main(args=None):

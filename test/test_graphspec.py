@@ -1,0 +1,44 @@
+"""What a graph is made of: nodes, per-run overlay, recorded topics (run and launch file)."""
+
+import pytest
+import yaml
+
+from uw_manipulator import graphspec, names
+
+
+def test_nodes_in_start_order():
+    assert graphspec.graph_nodes("smc", record=False) == [
+        ("trajectory", "trajectory"), ("smc_controller", "smc_controller"), ("plant", "plant")]
+    assert graphspec.graph_nodes("ctpd", record=True)[0] == ("recorder", "recorder")
+    with pytest.raises(ValueError, match="unknown controller 'pid'"):
+        graphspec.graph_nodes("pid", record=False)
+
+
+def test_overlay_is_keyed_by_node_and_holds_the_run_settings(tmp_path):
+    ov = graphspec.overlay("fsmc", mode="realtime", duration=2.5, bag=tmp_path / "b")
+    plant = ov["plant"]
+    assert plant["mode"] == "realtime" and plant["duration"] == 2.5
+    assert plant["startup_subscribers"] == 2
+    assert plant["wait_for"] == ["trajectory/ready", "fsmc_controller/ready", "recorder/ready"]
+    rec = ov["recorder"]
+    assert rec["bag"] == str(tmp_path / "b")
+    assert "/fsmc_controller/internals=std_msgs/msg/Float64MultiArray" in rec[
+        "subscribe_at_start"]
+    assert "/plant/finished=std_msgs/msg/Bool" in rec["subscribe_at_start"]
+    text = yaml.safe_load(graphspec.overlay_yaml(ov))
+    assert text["/**/plant"]["ros__parameters"] == plant
+
+
+def test_without_a_bag_no_recorder_and_one_subscriber():
+    ov = graphspec.overlay("smc")
+    assert set(ov) == {"plant"} and ov["plant"]["startup_subscribers"] == 1
+    assert "duration" not in ov["plant"] and "mode" not in ov["plant"]
+
+
+def test_recorded_topics_follow_a_namespace_but_clock_stays_global():
+    topics = dict(names.graph_topics("fsmc", "/arm1"))
+    assert topics["/clock"] == "rosgraph_msgs/msg/Clock"
+    assert topics["/arm1/joint_states"] == "sensor_msgs/msg/JointState"
+    assert "/arm1/effort_controller/commands" in topics
+    assert "/arm1/fsmc_controller/internals" in topics
+    assert names.plant_finished("/arm1") == "/arm1/plant/finished"

@@ -1,0 +1,46 @@
+"""A process imports only what it uses: start-up time is import time."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("numba", "skfuzzy", "scipy", "matplotlib", "rclpy")
+
+PROBE = """
+import json, sys
+{code}
+print(json.dumps(sorted(m for m in {heavy!r} if m in sys.modules)))
+"""
+
+
+def loaded_after(code: str) -> list[str]:
+    r = subprocess.run([sys.executable, "-c", PROBE.format(code=code, heavy=HEAVY)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("code", [
+    "import uw_manipulator.launcher",
+    "import uw_manipulator.graphspec, uw_manipulator.names",
+    "from uw_manipulator import cli; cli.build_parser().parse_args("
+    "['run', '--controller', 'fsmc', '--duration', '1'])",
+    "from uw_manipulator import schema; schema.node_params(schema.load_yaml([]), 'plant')",
+])
+def test_launcher_and_argument_parsing_load_no_heavy_module(code):
+    assert loaded_after(code) == []
+
+
+@pytest.mark.parametrize("module", ["uw_manipulator.nodes.recorder",
+                                    "uw_manipulator.nodes.player"])
+def test_recorder_and_player_load_no_numerics(module):
+    assert set(loaded_after(f"import {module}")) <= {"rclpy"}
+
+
+def test_a_node_asked_for_help_loads_nothing_heavy():
+    code = ("import io, contextlib\nfrom uw_manipulator.nodes import _boot\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    assert _boot.run('fsmc_controller', ['--help']) == 0")
+    assert loaded_after(code) == []

@@ -1,0 +1,78 @@
+"""What one graph is made of: its nodes, the per-run parameter overlay, the topics it records.
+
+``uw-manipulator run`` (:mod:`uw_manipulator.launcher`) and the launch file both build their graph
+from here, so that they start the same nodes with the same settings.  Standard library and yaml
+only: no numba, rclpy or launch.
+
+Per-run settings go in an *overlay* parameter file keyed by node name: rcl gives a node's own
+section of a parameter file precedence over ``-p`` and ``/**`` values, so a ``duration`` given on
+the command line must be written there to win over the ``plant:`` section of ``paper.yaml``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from uw_manipulator import names
+
+
+def graph_nodes(controller: str, record: bool) -> list[tuple[str, str]]:
+    """``(node name, executable)`` of the graph, in the order they are started."""
+    if controller not in names.CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; expected one of "
+                         f"{', '.join(names.CONTROLLERS)}")
+    ctrl = names.CONTROLLERS[controller]
+    nodes = [(names.TRAJECTORY, names.TRAJECTORY), (ctrl, ctrl), (names.PLANT, names.PLANT)]
+    if record:
+        nodes.insert(0, (names.RECORDER, names.RECORDER))
+    return nodes
+
+
+def overlay(controller: str, *, mode: str | None = None, duration: float | None = None,
+            bag: str | Path | None = None, plant: dict | None = None,
+            namespace: str = "/") -> dict[str, dict]:
+    """Per-run parameters ``{node: {name: value}}`` of a graph with ``controller``.
+
+    The plant waits for the ready flags of the other nodes (the lockstep start-up handshake)
+    and, when recording (``bag`` given), for a second ``joint_states`` subscriber; the recorder
+    subscribes at once to every topic the graph publishes.
+    """
+    ctrl = names.CONTROLLERS[controller]
+    waited = [names.TRAJECTORY, ctrl] + ([names.RECORDER] if bag is not None else [])
+    plant_p = dict(plant or {})
+    # Relative ready topics, so that they follow a pushed namespace.
+    plant_p["wait_for"] = [f"{n}/{names.READY[2:]}" for n in waited]
+    plant_p["startup_subscribers"] = 2 if bag is not None else 1
+    if mode:
+        plant_p["mode"] = mode
+    if duration is not None:
+        plant_p["duration"] = float(duration)
+    out = {names.PLANT: plant_p}
+    if bag is not None:
+        out[names.RECORDER] = {
+            "bag": str(bag),
+            "subscribe_at_start": names.topic_type_list(names.graph_topics(controller,
+                                                                           namespace))}
+    return out
+
+
+def section_key(node: str) -> str:
+    """The parameter-file key of ``node`` in any namespace (rcl's ``/**/node``)."""
+    return f"/**/{node}"
+
+
+def overlay_yaml(values: dict[str, dict]) -> str:
+    """An overlay as the text of a ROS 2 parameter file, keyed ``/**/<node>`` so that it applies
+    in a pushed namespace too."""
+    return yaml.safe_dump({section_key(node): {"ros__parameters": params}
+                           for node, params in values.items()}, sort_keys=False)
+
+
+def write_overlay(path: Path, values: dict[str, dict]) -> Path:
+    """Write an overlay parameter file; its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(overlay_yaml(values))
+    return path
