@@ -48,6 +48,16 @@ def next_domain() -> int:
     return next(_DOMAINS)
 
 
+def next_domains(n: int) -> int:
+    """The first of ``n`` consecutive domains of this run's block (``paper --jobs n``)."""
+    first = next(_DOMAINS)
+    while (first - 1) % DOMAIN_BLOCK > DOMAIN_BLOCK - n:     # would run past the block
+        first = next(_DOMAINS)
+    for _ in range(n - 1):
+        next(_DOMAINS)
+    return first
+
+
 def wait_until(cond, timeout: float = 60.0, poll: float = 0.005) -> bool:
     """Poll ``cond()`` until it holds (True) or ``timeout`` s pass (False)."""
     end = time.monotonic() + timeout

@@ -43,14 +43,18 @@ def test_help():
 
 def test_paper_command_runs_studies_through_the_graph(graph, tmp_path):
     """The main job, shortened: two of its runs through the graph, recorded, then the report."""
+    from graphutil import next_domains
+
     out = tmp_path / "paper"
     r = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
-                  "s42_fsmc_1ms", "--no-animation")
+                  "s42_fsmc_1ms", "--no-animation", "--jobs", "2",
+                  "--domain-id", str(next_domains(2)))
     assert r.returncode == 0, r.stdout + r.stderr
     assert (out / "bags" / "s41_no_water" / "metadata.yaml").exists()
     assert (out / "bags" / "s42_fsmc_1ms" / "s42_fsmc_1ms_0.mcap").exists()
     md = (out / "report" / "metrics.md").read_text()
     assert "Section 4.1" in md and "Section 4.2: SMC vs FSMC, T_s = 1 ms" in md
     assert "[2/2] s42_fsmc_1ms" in r.stdout
-    again = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water")
+    again = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
+                      "--jobs", "1")
     assert again.returncode == 1 and "--force" in again.stderr

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -74,9 +75,9 @@ class Progress:
     """One status line ``label: sim t / T s`` from the plant's ``~/stats`` (plain lines when
     stdout is not a terminal); keeps the latest statistics for the summary."""
 
-    def __init__(self, label: str, total: float | None):
+    def __init__(self, label: str, total: float | None, tty: bool | None = None):
         self.label, self.total, self.last = label, total, -1.0
-        self.tty = sys.stdout.isatty()
+        self.tty = sys.stdout.isatty() if tty is None else tty
         self.stats: dict[str, str] = {}
 
     def on_stats(self, values: dict[str, str]):
@@ -178,6 +179,9 @@ def cmd_report(args) -> int:
     return 0
 
 
+#: The highest ROS domain id Fast DDS accepts on Linux.
+MAX_DOMAIN_ID = 232
+
 #: The paper's studies: (bag name, controller, parameter files after paper.yaml).
 PAPER_RUNS = [
     ("s41_no_water", "ctpd", ["section41.yaml", "plant_no_water.yaml"]),
@@ -192,10 +196,13 @@ PAPER_RUNS = [
 
 
 def cmd_paper(args) -> int:
+    import os
+    import shutil
+    import threading
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
     from pathlib import Path
 
     from uw_manipulator.launcher import run_graph
-    from uw_manipulator.report import load_bags, make_report
 
     out = Path(args.out)
     bags_dir, logs_dir = out / "bags", out / "logs"
@@ -204,26 +211,64 @@ def cmd_paper(args) -> int:
     if existing and not args.force:
         raise CliError(f"{bags_dir} already holds {', '.join(existing)}; use a new --out or "
                        "--force to replace them")
-    t0 = time.monotonic()
-    for i, (name, kind, extra) in enumerate(runs, 1):
-        import shutil
-
+    jobs = max(1, min(args.jobs or 1, len(runs)))
+    base = args.domain_id if args.domain_id is not None else int(
+        os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    if base + jobs - 1 > MAX_DOMAIN_ID:
+        raise CliError(f"--jobs {jobs} from ROS domain {base} needs domains up to "
+                       f"{base + jobs - 1}; the highest is {MAX_DOMAIN_ID}")
+    for name, _, _ in runs:
         for d in (bags_dir / name, logs_dir / name):
             if d.exists():
                 shutil.rmtree(d)
-        bags_dir.mkdir(parents=True, exist_ok=True)
-        files = _params_files(["paper.yaml", *extra])
-        prog = Progress(f"[{i}/{len(runs)}] {name}", args.duration or 10.0)
-        res = run_graph(kind, files, logs_dir / name, duration=args.duration,
-                        bag=bags_dir / name, domain_id=args.domain_id,
-                        monitor=prog.monitor(args.domain_id))
-        if res.code == 130:
-            prog.done(res.message)
+    bags_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    stop = threading.Event()
+    lanes = list(range(base, base + jobs))          # one ROS domain per graph running at once
+    lock = threading.Lock()
+
+    def one(i, name, kind, extra):
+        with lock:
+            domain = lanes.pop(0)
+        try:
+            prog = Progress(f"[{i}/{len(runs)}] {name}", args.duration or 10.0,
+                            tty=None if jobs == 1 else False)
+            res = run_graph(kind, _params_files(["paper.yaml", *extra]), logs_dir / name,
+                            duration=args.duration, bag=bags_dir / name, domain_id=domain,
+                            monitor=prog.monitor(domain), stop=stop)
+            if res.code == 0:
+                prog.done(f"done in {res.wall:.1f} s wall (total {time.monotonic() - t0:.0f} s)")
+            else:
+                prog.done("interrupted" if res.code == 130 else "failed")
+            return name, res
+        finally:
+            with lock:
+                lanes.append(domain)
+
+    # The longest runs first, so that the lanes end together.
+    order = sorted(enumerate(runs, 1), key=lambda r: "fast.yaml" not in r[1][2])
+    failed = None
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        pending = {pool.submit(one, i, *r) for i, r in order}
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    name, res = fut.result()
+                    if res.code != 0 and failed is None:
+                        failed = (name, res)
+                        stop.set()
+        except KeyboardInterrupt:
+            stop.set()
+            wait(pending)
             return 130
-        if res.code != 0:
-            prog.done("failed")
-            raise CliError(f"run {name} failed: {res.message}")
-        prog.done(f"done in {res.wall:.1f} s wall (total {time.monotonic() - t0:.0f} s)")
+    if failed is not None:
+        name, res = failed
+        if res.code == 130:
+            return 130
+        raise CliError(f"run {name} failed: {res.message}")
+    from uw_manipulator.report import load_bags, make_report
+
     make_report(load_bags([bags_dir / n for n, _, _ in runs]), out / "report",
                 animate=not args.no_animation)
     print(f"paper: {len(runs)} runs in {time.monotonic() - t0:.0f} s; bags in {bags_dir}; "
@@ -299,7 +344,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--only", nargs="+", metavar="NAME", help="only runs whose name contains")
     sp.add_argument("--force", action="store_true", help="replace bags already in --out")
     sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
-    sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
+    sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID of the first graph (default: "
+                                                  "inherited); with --jobs N the graphs running "
+                                                  "at once use this one and the N-1 after it")
+    sp.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+                    help="graphs run at once, each on its own ROS domain (default: 2 on a "
+                         "machine with 2 cores or more); results do not depend on it")
     sp.set_defaults(func=cmd_paper)
     return ap
 

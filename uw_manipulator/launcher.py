@@ -199,7 +199,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
               domain_id: int | None = None, monitor=None, namespace: str = "/",
               plant_overrides: dict | None = None,
               finish_grace: float = FINISH_GRACE_S,
-              stop_timeout: float = STOP_TIMEOUT_S) -> RunOutcome:
+              stop_timeout: float = STOP_TIMEOUT_S, stop=None) -> RunOutcome:
     """Plant, trajectory, controller (and recorder when ``bag``) as processes; wait for the end.
 
     Parameters
@@ -211,6 +211,9 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
         ``monitor(graph)`` is called once the processes are started and returns an object with
         ``spin_once(timeout_s)`` and ``close()`` (a :class:`~uw_manipulator.nodes.monitor.
         RunMonitor`), turned while the launcher waits: how the caller shows progress.
+    stop : threading.Event, optional
+        Set from another thread: end the run as Ctrl-C would (a caller running several graphs
+        at once in threads; signals reach only the main thread).
 
     Returns
     -------
@@ -245,6 +248,8 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
             watcher = monitor(graph)
 
         def tick(dt):
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             if watcher is not None:
                 watcher.spin_once(dt)
             else:
