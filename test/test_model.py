@@ -246,3 +246,16 @@ def test_rigid_part_matches_pinocchio(rng):
         ddq = rng.uniform(-20, 20, 2)
         np.testing.assert_allclose(model.inverse_dynamics(q, dq, ddq),
                                    pin.rnea(pm, data, q, dq, ddq), atol=1e-10)
+
+
+def test_torque_breakdown_in_one_call_equals_the_separate_terms(rng, paper_model):
+    """The plant's ~/torque_breakdown (one kernel call) gives the very values of the model's
+    forward dynamics, drag, added-mass and gravity terms."""
+    q, dq = random_states(rng, 200)
+    taus = rng.uniform(-500, 500, (200, 2))
+    for qi, dqi, tau in zip(q, dq, taus):
+        ddq = paper_model.forward_dynamics(qi, dqi, tau, 0.3)
+        want = np.concatenate([paper_model.drag(qi, dqi),
+                               paper_model.added_mass_torque(qi, dqi, ddq),
+                               paper_model.gravity(qi)])
+        np.testing.assert_array_equal(paper_model.torque_breakdown(qi, dqi, tau, 0.3), want)

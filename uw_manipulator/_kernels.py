@@ -412,3 +412,21 @@ def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
         out[8 + j] = tf
         lim = G[G_TMAX + j]
         out[10 + j] = min(max(out[4 + j] + sw, -lim), lim)
+
+
+@njit(cache=True)
+def torque_breakdown(P, P_added, D, t, q1, q2, d1, d2, tau1, tau2, out):
+    """The plant's torque breakdown at a state under the held torque, into ``out`` (6): Morison
+    drag τ_w, added-mass torque M2 θ̈ + c_a (``P_added``: lengths and added mass only), net
+    weight G (N·m), each per joint; the same kernels as :class:`~uw_manipulator.model.ArmModel`'s
+    ``forward_dynamics``, ``drag``, ``added_mass_torque`` and ``gravity``, in one call."""
+    a1, a2 = accel(P, D, t, q1, q2, d1, d2, tau1, tau2)
+    w1, w2 = drag_terms(P, q1, q2, d1, d2)
+    m1, m2 = inverse(P_added, q1, q2, d1, d2, a1, a2)
+    g1, g2 = gravity_terms(P, q1, q2)
+    out[0] = w1
+    out[1] = w2
+    out[2] = m1
+    out[3] = m2
+    out[4] = g1
+    out[5] = g2

@@ -108,3 +108,12 @@ class ArmModel:
         """Hydrodynamic added-mass torque M2 θ̈ + c_a (N·m)."""
         return np.array(K.inverse(self._P_added, float(q[0]), float(q[1]), float(dq[0]),
                                   float(dq[1]), float(ddq[0]), float(ddq[1])))
+
+    def torque_breakdown(self, q, dq, tau, t: float = 0.0, out=None) -> np.ndarray:
+        """Drag τ_w, added-mass torque M2 θ̈ + c_a (θ̈ under τ at t) and net weight G, as
+        ``[w1, w2, a1, a2, g1, g2]`` (N·m); written into ``out`` (6 floats) when given."""
+        out = np.empty(6) if out is None else out
+        K.torque_breakdown(self.P, self._P_added, self.D, float(t), float(q[0]), float(q[1]),
+                           float(dq[0]), float(dq[1]), float(tau[0]), float(tau[1]), out)
+        return out
+

@@ -190,6 +190,8 @@ PLANT = [
     Param("on_bad_command", "hold", "torque after a rejected command: hold the last valid one "
           "or apply zero", choices=("hold", "zero"), runtime=True),
     Param("publish_breakdown", True, "publish drag, added-mass and net-weight torques on ~/"),
+    Param("breakdown_period", 0.001, "sim time between two ~/torque_breakdown messages (every "
+          "step at T_s = 1 ms, every 10th at 0.1 ms); 0: every step", "s", 0, 3600),
     Param("publish_markers", True, "publish a visualization_msgs/MarkerArray of the arm"),
     Param("marker_period", 0.02, "sim time between two marker publications; 0: every step",
           "s", 0, 3600),

@@ -7,6 +7,7 @@ Realtime: step on a wall timer at 1/dt with the latest valid command held.
 
 from __future__ import annotations
 
+import array
 import math
 import time
 from collections import deque
@@ -62,7 +63,7 @@ class PlantNode(SchemaNode):
         self.tau = np.zeros(2)          # torque held over the current step
         # Compile every kernel the loop calls now, not during the first (timed) steps.
         self.stepper.warm_up()
-        self.breakdown_terms(self.stepper.x)
+        self.model.torque_breakdown(self.stepper.x[:2], self.stepper.x[2:], self.tau)
         self.last_valid = np.zeros(2)
         self.rejected = 0
         self.fresh = False              # a valid command arrived since the last state
@@ -103,6 +104,10 @@ class PlantNode(SchemaNode):
         self._state_msg = JointState()
         self._state_msg.name = list(JOINT_NAMES)
         self._breakdown = breakdown_msg(BREAKDOWN_ROWS)
+        # The kernel writes the six values straight into the array the message serialises.
+        self._breakdown_data = array.array("d", bytes(8 * 2 * len(BREAKDOWN_ROWS)))
+        self._breakdown_values = np.frombuffer(self._breakdown_data, dtype=float)
+        self.next_breakdown_ns = 0
         self.watchdog = self.wall_timer(STARTUP_POLL_S, self.on_watchdog)
         self.stats_timer = self.wall_timer(v["stats_period"], self.publish_stats) \
             if v["stats_period"] > 0 else None
@@ -242,22 +247,22 @@ class PlantNode(SchemaNode):
         self.t_sent = time.monotonic()
         self.waiting = True
         self.state_pub.publish(msg)
-        if self.values["publish_breakdown"]:
+        if self.values["publish_breakdown"] and t_ns >= self.next_breakdown_ns:
             self.publish_breakdown(x)
+            self.next_breakdown_ns = t_ns + round(self.values["breakdown_period"] * 1e9)
         if self.values["publish_markers"] and t_ns >= self.next_marker_ns:
             self.marker_pub.publish(self.markers(x, msg.header.stamp))
             self.next_marker_ns = t_ns + max(1, round(self.values["marker_period"] * 1e9))
 
     def breakdown_terms(self, x):
-        """Drag, added-mass and net-weight torques at state ``x`` under the held torque."""
-        q, dq = x[:2], x[2:]
-        ddq = self.model.forward_dynamics(q, dq, self.tau, self.stepper.t)
-        return (self.model.drag(q, dq), self.model.added_mass_torque(q, dq, ddq),
-                self.model.gravity(q))
+        """Drag, added-mass and net-weight torques at state ``x`` under the held torque, written
+        into the message's own array (one kernel call, no per-step allocation)."""
+        return self.model.torque_breakdown(x[:2], x[2:], self.tau, self.stepper.t,
+                                           self._breakdown_values)
 
     def publish_breakdown(self, x):
-        rows = self.breakdown_terms(x)
-        self._breakdown.data = [float(v) for r in rows for v in r]
+        self.breakdown_terms(x)
+        self._breakdown.data = self._breakdown_data
         self.breakdown_pub.publish(self._breakdown)
 
     def advance(self):
