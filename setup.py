@@ -26,6 +26,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
+        ("share/" + package_name + "/config/studies", sorted(glob("config/studies/*.yaml"))),
         ("share/" + package_name + "/launch", sorted(glob("launch/*.py"))),
         ("lib/" + package_name, ["scripts/" + exe for exe in EXECUTABLES]),
     ],
@@ -40,6 +41,11 @@ setup(
         "matplotlib>=3.8",
         "mcap>=1.6",  # Writer.flush
         "mcap-ros2-support>=0.5",
+        # Studies (uw-manipulator sweep / tune); imported only by those commands.
+        "dask[distributed]>=2024.1",
+        "optuna>=3.5",
+        "pyarrow>=14",
+        "tqdm>=4.66",
     ],
     extras_require={
         # On a ROS 2 Jazzy install from apt these come with ROS; in a plain venv, take the wheels.
