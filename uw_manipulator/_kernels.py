@@ -408,3 +408,66 @@ def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
         out[8 + j] = tf
         lim = G[G_TMAX + j]
         out[10 + j] = min(max(out[4 + j] + sw, -lim), lim)
+
+
+# ---------------------------------------------------------------------------------------------
+# Trajectories (θd, θ̇d, θ̈d).  The Python trajectory classes evaluate through this kernel, so the
+# trajectory node, the offline simulator and the compiled loop share one piece of arithmetic.
+# ---------------------------------------------------------------------------------------------
+
+TRAJ_SINUSOID = 0
+TRAJ_CONSTANT = 1
+TRAJ_QUINTIC = 2
+
+
+@njit(cache=True)
+def trajectory_eval(kind, TP, t, out):
+    """Write θd, θ̇d, θ̈d at ``t`` (s) into the rows of ``out`` (3×2; rad, rad/s, rad/s²).
+
+    ``TP`` packs the trajectory: sinusoid ``[offset1, offset2, n1, n2, (a, ω, φ)×n1,
+    (a, ω, φ)×n2]``; constant ``[θ1, θ2]``; quintic ``[start1, start2, goal1, goal2, t_start,
+    duration, 3, 2]``.
+    The operations are those the classes of :mod:`uw_manipulator.trajectories` used to perform
+    in Python, in the same order.  The quintic's exponents come in ``TP`` because Python's
+    ``x ** 2`` is libm's ``pow(x, 2.0)``, which LLVM would fold into ``x * x`` for a constant 2
+    (a different last bit for about 0.1 % of inputs).
+    """
+    if kind == TRAJ_SINUSOID:
+        i = 4
+        for j in range(2):
+            out[0, j] = TP[j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+            for _ in range(int(TP[2 + j])):
+                a = TP[i]
+                w = TP[i + 1]
+                arg = w * t + TP[i + 2]
+                sn = math.sin(arg)
+                out[0, j] += a * sn
+                out[1, j] += a * w * math.cos(arg)
+                out[2, j] -= a * w * w * sn
+                i += 3
+    elif kind == TRAJ_CONSTANT:
+        for j in range(2):
+            out[0, j] = TP[j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+    else:
+        T = TP[5]
+        u = (t - TP[4]) / T
+        # Python's max(u, 0.0) and min(u, 1.0): the first argument unless the second is beyond.
+        if 0.0 > u:
+            u = 0.0
+        if 1.0 < u:
+            u = 1.0
+        s = math.pow(u, TP[6]) * (10.0 - 15.0 * u + 6.0 * u * u)
+        inside = 0.0 < u < 1.0
+        ds = 30.0 * u * u * math.pow(1.0 - u, TP[7]) / T if inside else 0.0
+        dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T) if inside else 0.0
+        for j in range(2):
+            q0 = TP[j]
+            dq = TP[2 + j] - q0
+            out[0, j] = q0 + s * dq
+            out[1, j] = ds * dq
+            out[2, j] = dds * dq
+

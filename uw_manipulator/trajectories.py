@@ -1,4 +1,9 @@
-"""Desired joint trajectories θd(t), θ̇d(t), θ̈d(t), all analytic (rad, rad/s, rad/s², t in s)."""
+"""Desired joint trajectories θd(t), θ̇d(t), θ̈d(t), all analytic (rad, rad/s, rad/s², t in s).
+
+Each preset packs its parameters once (:meth:`Trajectory.kernel_args`) and evaluates through the
+compiled :func:`uw_manipulator._kernels.trajectory_eval`, the same kernel the compiled closed loop
+calls, so the trajectory node, :func:`~uw_manipulator.simulator.simulate` and studies agree.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +14,29 @@ import numpy as np
 
 
 class Trajectory:
-    """Interface: :meth:`evaluate` returns ``(θd, θ̇d, θ̈d)``, each a length-2 array."""
+    """Interface: :meth:`evaluate` returns ``(θd, θ̇d, θ̈d)``, each a length-2 array.
+
+    A subclass either overrides :meth:`evaluate` or provides :meth:`kernel_args`, the
+    ``(kind, packed parameters)`` of :func:`uw_manipulator._kernels.trajectory_eval`; only the
+    latter can run in the compiled closed loop.
+    """
+
+    def kernel_args(self) -> tuple[int, np.ndarray]:
+        raise NotImplementedError(f"{type(self).__name__} has no compiled form")
 
     def evaluate(self, t: float):
-        raise NotImplementedError
+        from uw_manipulator import _kernels as K   # numba only once a trajectory is evaluated
+
+        kind, packed = self.__dict__.get("_kernel") or self._pack()
+        out = np.empty((3, 2))
+        K.trajectory_eval(kind, packed, float(t), out)
+        return out[0], out[1], out[2]
+
+    def _pack(self):
+        # Frozen dataclasses: cache the packed form beside the fields.
+        args = self.kernel_args()
+        object.__setattr__(self, "_kernel", args)
+        return args
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Evaluate at many times; each output has shape (len(t), 2)."""
@@ -44,18 +68,14 @@ class SinusoidTrajectory(Trajectory):
                     raise ValueError(f"sinusoid term {term!r} must be (amplitude, omega, phase)"
                                      " with finite values")
 
-    def evaluate(self, t: float):
-        pos = np.array(self.offset, dtype=float)
-        vel = np.zeros(2)
-        acc = np.zeros(2)
-        for j, joint in enumerate(self.terms):
-            for a, w, ph in joint:
-                arg = w * t + ph
-                sn = math.sin(arg)
-                pos[j] += a * sn
-                vel[j] += a * w * math.cos(arg)
-                acc[j] -= a * w * w * sn
-        return pos, vel, acc
+    def kernel_args(self):
+        from uw_manipulator._kernels import TRAJ_SINUSOID
+
+        packed = [*self.offset, len(self.terms[0]), len(self.terms[1])]
+        for joint in self.terms:
+            for term in joint:
+                packed.extend(term)
+        return TRAJ_SINUSOID, np.array(packed, dtype=float)
 
 
 HALF_PI = math.pi / 2.0
@@ -75,8 +95,10 @@ class ConstantTrajectory(Trajectory):
 
     position: tuple = (0.0, 0.0)
 
-    def evaluate(self, t: float):
-        return np.array(self.position, dtype=float), np.zeros(2), np.zeros(2)
+    def kernel_args(self):
+        from uw_manipulator._kernels import TRAJ_CONSTANT
+
+        return TRAJ_CONSTANT, np.array(self.position, dtype=float).reshape(2)
 
 
 @dataclass(frozen=True)
@@ -93,13 +115,8 @@ class QuinticTrajectory(Trajectory):
         if not (self.duration > 0 and math.isfinite(self.duration)):
             raise ValueError(f"QuinticTrajectory.duration must be > 0 s (got {self.duration!r})")
 
-    def evaluate(self, t: float):
-        q0 = np.array(self.start, dtype=float)
-        dq = np.array(self.goal, dtype=float) - q0
-        T = self.duration
-        u = min(max((t - self.t_start) / T, 0.0), 1.0)
-        s = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
-        inside = 0.0 < u < 1.0
-        ds = 30.0 * u * u * (1.0 - u) ** 2 / T if inside else 0.0
-        dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T) if inside else 0.0
-        return q0 + s * dq, ds * dq, dds * dq
+    def kernel_args(self):
+        from uw_manipulator._kernels import TRAJ_QUINTIC
+
+        return TRAJ_QUINTIC, np.array([*self.start, *self.goal, self.t_start, self.duration,
+                                       3.0, 2.0], dtype=float)
