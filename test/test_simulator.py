@@ -1,14 +1,17 @@
-"""Offline simulator: ZOH + RK4 stepping, result files, determinism."""
+"""Offline simulator: ZOH + RK4 stepping, result files, determinism, the compiled loop."""
+
+import hashlib
 
 import numpy as np
 import pytest
 
-from uw_manipulator.controllers import FSMC, SMC
+from uw_manipulator.controllers import FSMC, SMC, BoundaryLayerSMC, ComputedTorquePD
 from uw_manipulator.model import ArmModel
 from uw_manipulator.params import ArmParams
 from uw_manipulator.simulator import (PlantStepper, SimResult, default_substeps, ns_to_s,
-                                      period_ns, simulate)
-from uw_manipulator.trajectories import SECTION42
+                                      period_ns, simulate, simulate_compiled)
+from uw_manipulator.trajectories import (SECTION41, SECTION42, ConstantTrajectory,
+                                         QuinticTrajectory, SinusoidTrajectory)
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +87,86 @@ def test_disturbance_enters_the_plant():
     dist = simulate(ArmModel(ArmParams(), disturbance=[(1, 50.0, 10.0, 0.0)]), FSMC(),
                     SECTION42, duration=0.5)
     assert np.abs(dist.q - base.q).max() > 1e-4
+
+
+# -- the compiled closed loop ------------------------------------------------------------------
+
+def _same_bits(a, b, rows=None):
+    for name, col in a.columns().items():
+        assert col[:rows].tobytes() == b.columns()[name][:rows].tobytes(), name
+
+
+TRAJECTORIES = {"section42": SECTION42, "section41": SECTION41,
+                "sinusoid": SinusoidTrajectory((((0.5, 2.0, 0.3),), ((1.0, 0.7, -1.0),)),
+                                               (0.1, -0.1)),
+                "constant": ConstantTrajectory((0.3, -0.4)),
+                "quintic": QuinticTrajectory((0.1, -0.2), (1.0, 0.5), 0.1, 0.3)}
+CONTROLLER_MAKERS = {"smc": SMC, "fsmc": FSMC, "bsmc": BoundaryLayerSMC, "ctpd": ComputedTorquePD,
+                     "fsmc_lookup": lambda dt: FSMC(dt=dt, lookup_points=51)}
+
+
+@pytest.mark.parametrize("traj", TRAJECTORIES)
+@pytest.mark.parametrize("kind", CONTROLLER_MAKERS)
+def test_compiled_loop_equals_simulate(kind, traj):
+    """Same kernels, same order, same times: every sample equal to the last bit."""
+    plant = ArmModel(ArmParams(current=(0.1, -0.05)), disturbance=[(1, 5.0, 3.0, 0.2)])
+    args = dict(dt=1e-3, duration=0.5, x0=[0.1, -0.2, 0.3, 0.0])
+    ref = simulate(plant, CONTROLLER_MAKERS[kind](1e-3), TRAJECTORIES[traj], **args)
+    fast = simulate_compiled(plant, CONTROLLER_MAKERS[kind](1e-3), TRAJECTORIES[traj], **args)
+    assert len(fast.t) == 500 and not fast.meta["diverged"]
+    _same_bits(ref, fast)
+
+
+def test_compiled_loop_stops_at_divergence():
+    """A 10 g arm under SMC's 3500 N·m switching blows up: the loop stops there, and the rows
+    it has are the reference's."""
+    plant = ArmModel(ArmParams(m1=0.01, m2=0.01, rho=0.0))
+    ref = simulate(plant, SMC(), SECTION42, duration=0.2)
+    fast = simulate_compiled(plant, SMC(), SECTION42, duration=0.2, max_rate=1e3)
+    assert fast.meta["diverged"] and 0 < len(fast.t) < 200
+    assert np.abs(ref.dq[len(fast.t)]).max() > 1e3 or not np.isfinite(ref.dq).all()
+    _same_bits(fast, ref, len(fast.t))
+    whole = simulate_compiled(plant, SMC(), SECTION42, duration=0.2)
+    assert len(whole.t) == 200 and not whole.meta["diverged"]
+
+
+def _digest(res, rows=None):
+    h = hashlib.sha256()
+    for name, col in res.columns().items():
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(col[:rows], dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+# sha256 of the columns of `uw-manipulator simulate --out` (paper.yaml, 10 s; paper.yaml
+# fast.yaml, the first 2 s) written at commit 4f6f44f, before the trajectories, the fuzzy
+# engine and `simulate` itself moved to compiled kernels: the results must not move by a bit.
+REFERENCE = {
+    ("smc", ()): "171fde2764b202d53bb43bec53ceb2123bd7e1065a59cf87f718a46e4582acef",
+    ("fsmc", ()): "bcdc6efbd7ddfd524d6be9cfd14337bbd939061aa14d2b2e9567fd12b5b1ecfc",
+    ("bsmc", ()): "71cf81e556f66f373e0c01621592fc655974f621600352e12a5477f2dc8dca6b",
+    ("ctpd", ()): "531ca1a74d61206b685952cb2b3bfb196b196e540fa3ca4a0ed79f600a47219d",
+    ("smc", ("fast.yaml",)): "e9ec868c977092b2d6f2251b9238312d56322061cb24dd3801b9ec966f18ad81",
+    ("fsmc", ("fast.yaml",)): "b9efe48ed77e873396cf44d9a4f024788a32386ffa40e88518051b51aa82e5b9",
+    ("bsmc", ("fast.yaml",)): "17457804480411ee7f5f41ada19a1382e7ce22e13da43bc23c5b100ac60917d8",
+    ("ctpd", ("fast.yaml",)): "31c793129f66171c454d39f0d547339b4c8e0d1e7c6574991bf3a292af5662ff",
+}
+
+
+@pytest.mark.parametrize("kind, extra", REFERENCE)
+def test_simulate_results_unchanged(kind, extra):
+    from uw_manipulator import config
+    from uw_manipulator.names import CONTROLLERS
+    from uw_manipulator.paths import config_file
+
+    files = config.load_yaml([str(config_file(n)) for n in ("paper.yaml", *extra)])
+    plant_p = config.node_params(files, "plant")
+    duration = 2.0 if extra else plant_p["duration"]
+    res = simulate_compiled(config.build_plant(plant_p),
+                            config.build_controller(kind, config.node_params(files,
+                                                                             CONTROLLERS[kind])),
+                            config.build_trajectory(config.node_params(files, "trajectory")),
+                            dt=plant_p["dt"], duration=duration,
+                            substeps=plant_p["substeps"] or None,
+                            x0=config.initial_state(plant_p))
+    assert _digest(res) == REFERENCE[kind, extra]

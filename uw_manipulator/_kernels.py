@@ -471,3 +471,40 @@ def trajectory_eval(kind, TP, t, out):
             out[1, j] = ds * dq
             out[2, j] = dds * dq
 
+
+# ---------------------------------------------------------------------------------------------
+# The closed loop in one compiled function: what simulator.simulate does step by step in Python
+# (trajectory, control_step, integrate, in that order, at the same times), for studies.
+# ---------------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G, dt, mem,
+                U, MS, MD, MO, table, grid, S, use_surface, max_rate, T, X, R, OUT):
+    """Run ``T.shape[0]`` control periods; fill the rows of ``T`` (t_k, s), ``X`` (state at t_k),
+    ``R`` (θd, θ̇d, θ̈d) and ``OUT`` (the controller's output vector).
+
+    ``x`` (the plant state) and ``mem`` (the controller memory) are updated in place.  When
+    ``max_rate`` >= 0 the loop stops after the first step whose new state is not finite or has
+    |θ̇| > ``max_rate`` (rad/s).  Returns the number of rows filled.
+    """
+    n = T.shape[0]
+    h = (dt_ns / 1e9) / substeps
+    ref = np.empty((3, 2))
+    out = np.empty(N_OUT)
+    for k in range(n):
+        tk = (k * dt_ns) / 1e9
+        trajectory_eval(traj_kind, TP, tk, ref)
+        T[k] = tk
+        X[k, :] = x
+        R[k, 0:2] = ref[0]
+        R[k, 2:4] = ref[1]
+        R[k, 4:6] = ref[2]
+        control_step(mode, Pn, use_model, G, dt, mem, x[0:2], x[2:4], ref[0], ref[1], ref[2],
+                     U, MS, MD, MO, table, grid, S, use_surface, out)
+        OUT[k, :] = out
+        integrate(P, D, x, out[10], out[11], tk, h, substeps)
+        if max_rate >= 0.0:
+            if not (math.isfinite(x[0]) and math.isfinite(x[1]) and abs(x[2]) <= max_rate
+                    and abs(x[3]) <= max_rate):
+                return k + 1
+    return n

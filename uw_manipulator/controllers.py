@@ -114,6 +114,13 @@ class Controller:
         self.compute(z, z, z, z, z)
         self.reset()
 
+    def kernel_args(self) -> tuple:
+        """The arguments of :func:`~uw_manipulator._kernels.control_step` that precede the
+        sample and follow ``mem``: ``(mode, Pn, use_model, G, dt), (U, MS, MD, MO, table, grid,
+        S, use_surface)``, as :meth:`compute` passes them (for the compiled closed loop)."""
+        return ((self.mode, self._Pn, self.nominal is not None, self.G, self.dt),
+                (*self._fuzzy_args, self._use_surface))
+
     def compute(self, q, dq, qd, dqd, ddqd) -> np.ndarray:
         """One control update at the current sample; returns τ (N·m), a length-2 view.
 

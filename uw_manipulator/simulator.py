@@ -210,11 +210,45 @@ def simulate(plant: ArmModel, controller: Controller, trajectory: Trajectory,
         stepper.step(tau)
         if progress is not None and k % 1000 == 0:
             progress(k, n)
+    return _result(t, X, R, OUT, controller, stepper, "simulate")
+
+
+def _result(t, X, R, OUT, controller, stepper, source, **meta) -> SimResult:
     internals = {name: OUT[:, 2 * i:2 * i + 2] for i, name in enumerate(INTERNAL_NAMES)}
     return SimResult(t=t, q=X[:, 0:2], dq=X[:, 2:4], qd=R[:, 0:2], dqd=R[:, 2:4],
                      ddqd=R[:, 4:6], tau=OUT[:, 10:12], internals=internals,
                      meta={"controller": controller.name, "dt": stepper.dt,
-                           "substeps": stepper.substeps, "duration": n * stepper.dt,
-                           "source": "simulate"})
+                           "substeps": stepper.substeps, "duration": len(t) * stepper.dt,
+                           "source": source, **meta})
+
+
+def simulate_compiled(plant: ArmModel, controller: Controller, trajectory: Trajectory,
+                      dt: float = 1e-3, duration: float = 10.0, substeps: int | None = None,
+                      x0=(0.0, 0.0, 0.0, 0.0), max_rate: float | None = None) -> SimResult:
+    """:func:`simulate` as one compiled loop (:func:`uw_manipulator._kernels.closed_loop`).
+
+    The same kernels are called in the same order at the same times, so the result equals
+    :func:`simulate`'s to the last bit (tested on every controller and trajectory preset); it
+    runs about ten times faster.  Parameters as :func:`simulate`, plus:
+
+    max_rate : float, optional
+        Divergence guard, rad/s: stop after the first step whose state is not finite or has
+        |θ̇| above this.  The result then holds the rows up to that step and
+        ``meta["diverged"]`` is True.  ``None`` (default) never stops early.
+    """
+    stepper = PlantStepper(plant, dt, substeps, x0)
+    if period_ns(controller.dt) != stepper.dt_ns:
+        raise ValueError(f"controller dt {controller.dt} s differs from plant dt {dt} s")
+    kind, packed = trajectory.kernel_args()
+    head, fuzzy = controller.kernel_args()
+    n = steps_for(duration, stepper.dt)
+    t, X, R, OUT = np.empty(n), np.empty((n, 4)), np.empty((n, 6)), np.empty((n, K.N_OUT))
+    controller.reset()
+    rows = K.closed_loop(plant.P, plant.D, stepper.x, stepper.dt_ns, stepper.substeps, kind,
+                         packed, *head, controller.mem, *fuzzy,
+                         -1.0 if max_rate is None else float(max_rate), t, X, R, OUT)
+    stepper.k = rows
+    return _result(t[:rows], X[:rows], R[:rows], OUT[:rows], controller, stepper,
+                   "simulate_compiled", diverged=rows < n)
 
 
