@@ -80,3 +80,37 @@ def test_membership_functions_are_skfuzzys_to_the_bit(points, sigma):
     u = np.linspace(-1.0, 1.0, points)
     for c in (-1.0, -0.5, 0.0, 0.5, 1.0):
         np.testing.assert_array_equal(gaussmf(u, c, sigma), skfuzzy.gaussmf(u, c, sigma))
+
+
+@pytest.mark.parametrize("spec", [FuzzySpec(), FuzzySpec(universe_points=11, sigma_output=0.5),
+                                  FuzzySpec(universe_points=31, sigma_input=0.01,
+                                            sigma_output=0.004),   # sets underflow to 0
+                                  FuzzySpec(universe_points=1001, sigma_output=0.05)])
+def test_bisected_crossings_give_the_scan_bits(rng, spec):
+    """Crossings found by bisection on the sets' monotone runs, and numpy's interpolation done
+    without its per-call arrays, give exactly what testing every segment gives."""
+    from uw_manipulator import _kernels as K
+
+    eng = FuzzyEngine(spec)
+    U, MS, MD, MO, SL, RUNS, table = eng.kernel_args()[:7]
+    assert RUNS.shape[1] == 2     # Gaussians: up, then down
+    grid = np.linspace(-1.0, 1.0, 201)
+    X = np.concatenate([rng.uniform(-1.3, 1.3, (1500, 2)), rng.normal(0.0, 0.05, (500, 2)),
+                        rng.choice(grid, (200, 2)), [[np.nan, 0.1], [0.0, 0.0]]])
+    for x, y in X:
+        fast = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, x, y)
+        scan = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS[:, :0], table, x, y)
+        assert np.float64(fast).tobytes() == np.float64(scan).tobytes(), (x, y)
+        if np.isfinite(x):
+            mu = [np.interp(min(max(x, -1.0), 1.0), U, f) for f in MS]
+            j = K._segment(U, min(max(x, -1.0), 1.0))
+            assert [K._interp(U, f, min(max(x, -1.0), 1.0), j) for f in MS] == mu
+
+
+def test_monotone_runs():
+    from uw_manipulator.fuzzy import monotone_runs
+
+    runs = monotone_runs([[0, 1, 1, 3, 2, 2, 0], [3, 2, 1, 1, 0, 0, 0], [1, 1, 1, 1, 1, 1, 1]])
+    assert runs[0].tolist() == [[0, 3, 1], [3, 6, -1]]
+    assert runs[1].tolist() == [[0, 6, -1], [0, 0, 0]]
+    assert runs[2].tolist() == [[0, 6, 0], [0, 0, 0]]

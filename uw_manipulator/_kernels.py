@@ -206,16 +206,100 @@ def integrate(P, D, x, tau1, tau2, t0, h, n):
 # ---------------------------------------------------------------------------------------------
 
 @njit(cache=True)
-def _aggregate_at(MO, cut, i, xi, x):
-    """Aggregated output membership at ``x`` inside grid segment ``i`` (np.interp's formula)."""
+def _segment(xp, x):
+    """The ``j`` with ``xp[j] <= x < xp[j+1]`` (``len(xp) - 1`` at the last point) for ``x``
+    inside the strictly increasing ``xp``: the index numpy's ``interp`` interpolates from."""
+    lo = 0
+    hi = xp.shape[0] - 1
+    if x >= xp[hi]:
+        return hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if x >= xp[mid]:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _interp(xp, fp, x, j):
+    """``np.interp(x, xp, fp)`` for one ``x`` inside ``xp`` whose segment ``j`` is known: the
+    operations of numba's (and numpy's) implementation, without its array set-up per call."""
+    if x != x:
+        return x
+    if j == xp.shape[0] - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if r != r:
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if r != r and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
+@njit(cache=True)
+def _aggregate_at(MO, SL, cut, i, x0, x):
+    """Aggregated output membership at ``x`` inside grid segment ``i`` starting at ``x0``
+    (np.interp's formula; ``SL[k, i]`` is its slope ``(MO[k, i+1] - MO[k, i]) / (U[i+1] - U[i])``,
+    computed once by the engine with the same operations)."""
     v = 0.0
     for k in range(MO.shape[0]):
         f0 = MO[k, i]
-        up = (MO[k, i + 1] - f0) / (xi[1] - xi[0]) * (x - xi[0]) + f0
+        up = SL[k, i] * (x - x0) + f0
         m = min(cut[k], up)
         if m > v:
             v = m
     return v
+
+
+@njit(cache=True)
+def _above(f, c):
+    # skfuzzy's side test of a sample against the cut c (a zero cut tests f > 0)
+    return f > 0.0 if c == 0.0 else f >= c
+
+
+@njit(cache=True)
+def _crossing(U, MO, k, i, c):
+    """Where set ``k``, sampled on segment ``i``, crosses the cut ``c`` (skfuzzy's formula)."""
+    f0 = MO[k, i]
+    p = U[i] + (c - f0) * (U[i + 1] - U[i]) / (MO[k, i + 1] - f0)
+    return min(max(p, U[i]), U[i + 1])
+
+
+@njit(cache=True)
+def _all_crossings(U, MO, RUNS, cut, seg, pts):
+    """Every cut crossing of the universe, sorted by (segment, position) into ``seg``/``pts``;
+    returns their number.  ``RUNS[k, r] = (first, last, _)`` are index ranges on which set ``k``
+    is monotone, so the side test changes at most once per run: found by bisection instead of
+    testing every segment.  Within a segment crossings keep the order of ``k``, as the scan has.
+    """
+    m = 0
+    for k in range(MO.shape[0]):
+        c = cut[k]
+        for r in range(RUNS.shape[1]):
+            lo = RUNS[k, r, 0]
+            hi = RUNS[k, r, 1]
+            side = _above(MO[k, lo], c)
+            if hi <= lo or _above(MO[k, hi], c) == side:
+                continue
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if _above(MO[k, mid], c) == side:
+                    lo = mid
+                else:
+                    hi = mid
+            p = _crossing(U, MO, k, lo, c)
+            j = m
+            while j > 0 and (seg[j - 1] > lo or (seg[j - 1] == lo and pts[j - 1] > p)):
+                seg[j] = seg[j - 1]
+                pts[j] = pts[j - 1]
+                j -= 1
+            seg[j] = lo
+            pts[j] = p
+            m += 1
+    return m
 
 
 @njit(cache=True)
@@ -239,11 +323,14 @@ def _centroid_piece(x1, x2, y1, y2):
 
 
 @njit(cache=True)
-def fuzzy_eval(U, MS, MD, MO, table, x, y):
+def fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, x, y):
     """Crisp Mamdani output for normalised inputs ``x`` (s) and ``y`` (ṡ), both clipped to U.
 
     ``MS``, ``MD``, ``MO`` are (n_sets, len(U)) sampled membership functions of the two inputs
-    and the output; ``table[i, j]`` is the output set for s-set ``i`` and ṡ-set ``j``.
+    and the output; ``table[i, j]`` is the output set for s-set ``i`` and ṡ-set ``j``.  ``SL``
+    holds the output sets' segment slopes and ``RUNS`` their monotone index ranges
+    (:class:`uw_manipulator.fuzzy.FuzzyEngine` makes both); with no runs (``RUNS.shape[1] ==
+    0``) every segment is tested for crossings instead, with the same result.
 
     Same result as scikit-fuzzy's ``ControlSystemSimulation``: interpolated fuzzification, min
     AND, max accumulation, clip implication with the points where each clipped set crosses its
@@ -257,9 +344,11 @@ def fuzzy_eval(U, MS, MD, MO, table, x, y):
     y = min(max(y, U[0]), U[n - 1])
     mu_s = np.empty(nset)
     mu_d = np.empty(nset)
+    js = _segment(U, x)
+    jd = _segment(U, y)
     for i in range(nset):
-        mu_s[i] = np.interp(x, U, MS[i])
-        mu_d[i] = np.interp(y, U, MD[i])
+        mu_s[i] = _interp(U, MS[i], x, js)
+        mu_d[i] = _interp(U, MD[i], y, jd)
     cut = np.zeros(nout)
     for i in range(nset):
         for j in range(nset):
@@ -267,40 +356,41 @@ def fuzzy_eval(U, MS, MD, MO, table, x, y):
             k = table[i, j]
             if w > cut[k]:
                 cut[k] = w
+    scan = RUNS.shape[1] == 0
     pts = np.empty(nout)
-    xi = np.empty(2)
+    seg = np.empty(max(nout * RUNS.shape[1], 1), dtype=np.int64)
+    every = np.empty(seg.shape[0])
+    total = 0 if scan else _all_crossings(U, MO, RUNS, cut, seg, every)
+    nxt = 0
     num = 0.0
     den = 0.0
     px = U[0]
-    py = _aggregate_at(MO, cut, 0, U[0:2], U[0])
+    py = _aggregate_at(MO, SL, cut, 0, U[0], U[0])
     for i in range(n - 1):
-        xi[0] = U[i]
-        xi[1] = U[i + 1]
         # Cut crossings inside this segment (skfuzzy's _interp_universe_fast), sorted.
         m = 0
-        for k in range(nout):
-            c = cut[k]
-            f0 = MO[k, i]
-            f1 = MO[k, i + 1]
-            if c == 0.0:
-                flip = (f0 > 0.0) != (f1 > 0.0)
-            else:
-                flip = (f0 >= c) != (f1 >= c)
-            if flip:
-                p = U[i] + (c - f0) * (U[i + 1] - U[i]) / (f1 - f0)
-                p = min(max(p, U[i]), U[i + 1])
-                j = m
-                while j > 0 and pts[j - 1] > p:
-                    pts[j] = pts[j - 1]
-                    j -= 1
-                pts[j] = p
+        if scan:
+            for k in range(nout):
+                c = cut[k]
+                if _above(MO[k, i], c) != _above(MO[k, i + 1], c):
+                    p = _crossing(U, MO, k, i, c)
+                    j = m
+                    while j > 0 and pts[j - 1] > p:
+                        pts[j] = pts[j - 1]
+                        j -= 1
+                    pts[j] = p
+                    m += 1
+        else:
+            while nxt < total and seg[nxt] == i:
+                pts[m] = every[nxt]
                 m += 1
+                nxt += 1
         for j in range(m + 1):
             qx = pts[j] if j < m else U[i + 1]
             if qx == px:
                 continue
             if j < m:
-                qy = _aggregate_at(MO, cut, i, xi, qx)
+                qy = _aggregate_at(MO, SL, cut, i, U[i], qx)
             else:
                 # Grid points take the exact sampled values, as np.interp returns them.
                 qy = 0.0
@@ -355,7 +445,7 @@ N_MEM = 5
 
 @njit(cache=True)
 def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
-                 U, MS, MD, MO, table, grid, S, use_surface, out):
+                 U, MS, MD, MO, SL, RUNS, table, grid, S, use_surface, out):
     """One sampled control update; writes τ and the internals into ``out``.
 
     ``mem`` holds the controller's memory and is updated in place.  Returns nothing; ``out[10:12]``
@@ -402,7 +492,7 @@ def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
             if use_surface:
                 tf = surface_eval(grid, S, xs, xd)
             else:
-                tf = fuzzy_eval(U, MS, MD, MO, table, xs, xd)
+                tf = fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, xs, xd)
             sw = G[G_EPS + j] * tf
         out[6 + j] = sw
         out[8 + j] = tf
@@ -479,7 +569,7 @@ def trajectory_eval(kind, TP, t, out):
 
 @njit(cache=True)
 def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G, dt, mem,
-                U, MS, MD, MO, table, grid, S, use_surface, max_rate, T, X, R, OUT):
+                U, MS, MD, MO, SL, RUNS, table, grid, S, use_surface, max_rate, T, X, R, OUT):
     """Run ``T.shape[0]`` control periods; fill the rows of ``T`` (t_k, s), ``X`` (state at t_k),
     ``R`` (θd, θ̇d, θ̈d) and ``OUT`` (the controller's output vector).
 
@@ -500,7 +590,7 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
         R[k, 2:4] = ref[1]
         R[k, 4:6] = ref[2]
         control_step(mode, Pn, use_model, G, dt, mem, x[0:2], x[2:4], ref[0], ref[1], ref[2],
-                     U, MS, MD, MO, table, grid, S, use_surface, out)
+                     U, MS, MD, MO, SL, RUNS, table, grid, S, use_surface, out)
         OUT[k, :] = out
         integrate(P, D, x, out[10], out[11], tk, h, substeps)
         if max_rate >= 0.0:

@@ -81,6 +81,29 @@ class FuzzySpec:
         return cls(table=tuple(tuple(flat[5 * i:5 * i + 5]) for i in range(5)), **kw)
 
 
+def monotone_runs(sets: np.ndarray) -> np.ndarray:
+    """Index ranges ``[first, last]`` on which each row of ``sets`` is monotone (ties allowed),
+    as an int64 array (rows, runs, 3) with ``(first, last, direction)``; rows with fewer runs are
+    padded with empty ranges."""
+    rows = []
+    for f in np.asarray(sets, dtype=float):
+        runs, start, direction = [], 0, 0
+        for i in range(1, len(f)):
+            step = int(np.sign(f[i] - f[i - 1]))
+            if step and direction and step != direction:
+                runs.append((start, i - 1, direction))
+                start, direction = i - 1, step
+            elif step:
+                direction = direction or step
+        runs.append((start, len(f) - 1, direction))
+        rows.append(runs)
+    width = max(len(r) for r in rows)
+    out = np.zeros((len(rows), width, 3), dtype=np.int64)
+    for k, runs in enumerate(rows):
+        out[k, :len(runs)] = runs
+    return out
+
+
 class FuzzyEngine:
     """Fast exact evaluation of a :class:`FuzzySpec`.
 
@@ -103,6 +126,12 @@ class FuzzyEngine:
                                    for c in s.centers])
         self.table = np.array([[SET_NAMES.index(c) for c in row] for row in s.table],
                               dtype=np.int64)
+        # What the inference kernel would otherwise recompute on every call: the output sets'
+        # slope on each segment (np.interp's own expression, so the same bits) and the index
+        # ranges on which each is monotone (a Gaussian has two), where cut crossings are found
+        # by bisection.
+        self.slopes = (np.diff(self.mf_output, axis=1) / np.diff(self.universe))
+        self.runs = monotone_runs(self.mf_output)
         self.grid = np.linspace(-1.0, 1.0, 2)
         self.surface = np.zeros((2, 2))
         if lookup_points:
@@ -112,8 +141,7 @@ class FuzzyEngine:
         """Crisp output τ_f ∈ [−1, 1] for normalised inputs (clipped to [−1, 1])."""
         from uw_manipulator import _kernels as K    # numba only when inference runs
 
-        return K.fuzzy_eval(self.universe, self.mf_input, self.mf_input, self.mf_output,
-                            self.table, float(s_norm), float(sdot_norm))
+        return K.fuzzy_eval(*self.kernel_args()[:7], float(s_norm), float(sdot_norm))
 
     def evaluate_lookup(self, s_norm: float, sdot_norm: float) -> float:
         """Bilinear interpolation of the precomputed control surface."""
@@ -130,9 +158,10 @@ class FuzzyEngine:
         return g, S
 
     def kernel_args(self):
-        """Arrays the compiled controller kernel needs."""
-        return (self.universe, self.mf_input, self.mf_input, self.mf_output, self.table,
-                self.grid, self.surface)
+        """Arrays the compiled controller kernel needs (``U, MS, MD, MO, SL, RUNS, table, grid,
+        S``; the first seven are :func:`~uw_manipulator._kernels.fuzzy_eval`'s)."""
+        return (self.universe, self.mf_input, self.mf_input, self.mf_output, self.slopes,
+                self.runs, self.table, self.grid, self.surface)
 
     def to_skfuzzy(self):
         """The same system as a ``skfuzzy.control.ControlSystemSimulation`` (for checks)."""
