@@ -29,7 +29,7 @@ def _params_files(names):
 def cmd_simulate(args) -> int:
     from uw_manipulator import config
     from uw_manipulator.metrics import summarize
-    from uw_manipulator.simulator import simulate
+    from uw_manipulator.simulator import simulate_compiled
 
     files = config.load_yaml(_params_files(args.params))
     plant_p = config.node_params(files, "plant")
@@ -45,8 +45,8 @@ def cmd_simulate(args) -> int:
     controller = config.build_controller(args.controller, ctrl_p)
     traj = config.build_trajectory(traj_p)
     t0 = time.perf_counter()
-    res = simulate(plant, controller, traj, dt=plant_p["dt"], duration=duration,
-                   substeps=plant_p["substeps"] or None, x0=config.initial_state(plant_p))
+    res = simulate_compiled(plant, controller, traj, dt=plant_p["dt"], duration=duration,
+                            substeps=plant_p["substeps"] or None, x0=config.initial_state(plant_p))
     wall = time.perf_counter() - t0
     m = summarize(res)
     print(f"{args.controller}: {len(res.t)} steps of {res.meta['dt'] * 1e3:g} ms in {wall:.3f} s; "
