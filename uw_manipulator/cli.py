@@ -60,6 +60,16 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from uw_manipulator.studies.commands import sweep_command
+    return sweep_command(args)
+
+
+def cmd_tune(args) -> int:
+    from uw_manipulator.studies.commands import tune_command
+    return tune_command(args)
+
+
 def cmd_node(args) -> int:
     # Through the same entry point as `ros2 run` (lib/uw_manipulator/<exe>), so that a stop
     # signal during the node's start-up imports is a clean exit 0 here too.
@@ -275,6 +285,28 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
     sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
     sp.set_defaults(func=cmd_paper)
+
+    # Parameter studies (INTERFACES.md, Studies; README, Studies).
+    for name, func, text in (("sweep", cmd_sweep, "parameter study: controllers x samples of a "
+                              "spec, on Dask, into DIR/runs.parquet and DIR/report/"),
+                             ("tune", cmd_tune, "Optuna search of controller gains, robust over "
+                              "model mismatch, into DIR/best.yaml")):
+        sp = sub.add_parser(name, help=text, description=text)
+        sp.add_argument("spec", metavar="SPEC.yaml")
+        sp.add_argument("--out", metavar="DIR", help="output directory (default: the spec's name)")
+        where = sp.add_mutually_exclusive_group()
+        where.add_argument("--workers", type=int, metavar="N", help="local worker processes "
+                           "(default: one per core)")
+        where.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler "
+                           "(tcp://host:8786) instead of a local cluster")
+        if name == "sweep":
+            sp.add_argument("--resume", action="store_true", help="skip the runs already in DIR")
+        else:
+            sp.add_argument("--trials", type=int, metavar="N", help="finished trials to reach "
+                            "(default: the spec's)")
+            sp.add_argument("--storage", metavar="URL", help="Optuna storage (default: "
+                            "sqlite:///DIR/study.db)")
+        sp.set_defaults(func=func)
     return ap
 
 
