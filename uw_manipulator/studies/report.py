@@ -24,7 +24,7 @@ HEADLINE = "rms_error_settled"
 WORST = 3
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -96,7 +96,7 @@ def summarize_table(cols: dict, spec: Spec) -> dict:
 
 
 def _box_plots(cols, spec, rep: Path) -> str:
-    plt = _plt()
+    plt = pyplot()
     ctrl = np.asarray(cols["controller"])
     ok = np.asarray(cols["status"]) == "ok"
     fig, axes = plt.subplots(len(KEY_METRICS), 2, figsize=(10, 2.6 * len(KEY_METRICS)),
@@ -119,7 +119,7 @@ def _box_plots(cols, spec, rep: Path) -> str:
 
 
 def _tolerance_plot(summary, spec, rep: Path) -> str:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3))
     fr = [summary["controllers"][c]["within_tolerance"] for c in spec.controllers]
     ax.bar(spec.controllers, fr, color="tab:blue")
@@ -138,7 +138,7 @@ def _sensitivity(cols, spec, rep: Path) -> str | None:
     names = [n for n, _ in varied_columns(cols, spec)]
     if not names:
         return None
-    plt = _plt()
+    plt = pyplot()
     ctrl = np.asarray(cols["controller"])
     ok = np.asarray(cols["status"]) == "ok"
     head = headline(cols)
@@ -171,7 +171,7 @@ def _heatmaps(cols, spec, rep: Path) -> str | None:
     grid = [n for n, is_grid in varied_columns(cols, spec) if is_grid]
     if len(grid) != 2:
         return None
-    plt = _plt()
+    plt = pyplot()
     gx, gy = grid
     x, y = np.asarray(cols[gx], float), np.asarray(cols[gy], float)
     xs, ys = np.unique(x), np.unique(y)
@@ -260,7 +260,7 @@ def _markdown(summary, worst, spec) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _html(md_text: str, figures: list[str], title: str) -> str:
+def html_page(md_text: str, figures: list[str], title: str) -> str:
     """A page with the summary tables (from the Markdown) and the figures."""
     body, rows = [], []
 
@@ -304,5 +304,5 @@ def sweep_report(out: Path, spec: Spec) -> Path:
     md = _markdown(summary, worst, spec)
     (rep / "summary.md").write_text(md)
     index = rep / "index.html"
-    index.write_text(_html(md, [f for f in figures if f], f"sweep {spec.path.name}"))
+    index.write_text(html_page(md, [f for f in figures if f], f"sweep {spec.path.name}"))
     return index

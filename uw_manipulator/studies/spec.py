@@ -310,6 +310,8 @@ def _parse_tune(doc: dict, spec: Spec) -> None:
         _fail("search", "needs at least one <controller node>.<parameter> with a range")
     for key, body in search_doc.items():
         target_node, param = _target(str(key), "search", (node,))
+        if str(key) in {v.key for v in spec.vary}:
+            _fail(f"search.{key}", "is also in vary: a parameter is either searched or varied")
         spec.search.append(_search_entry(str(key), target_node, param, body))
     objective = doc.get("objective", {"rms_error_settled": 1.0})
     if not isinstance(objective, dict) or not objective:
