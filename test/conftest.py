@@ -42,3 +42,13 @@ def graph(tmp_path):
         yield h
     finally:
         h.cleanup()
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """One Dask LocalCluster (two worker processes) shared by the study tests."""
+    from uw_manipulator.studies.engine import Cluster
+
+    with Cluster(workers=2) as client:
+        client.run(__import__("uw_manipulator.studies.runner", fromlist=["warm_up"]).warm_up)
+        yield client
