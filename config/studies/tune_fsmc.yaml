@@ -19,7 +19,7 @@ vary:
 search:
   fsmc_controller.epsilon: {log_uniform: [[100.0, 100.0], [10000.0, 10000.0]]}     # N·m
   fsmc_controller.s_scale: {log_uniform: [[3.0, 3.0], [300.0, 300.0]]}
-  fsmc_controller.sdot_scale: {log_uniform: [[1000.0, 1000.0], [1.0e7, 1.0e7]]}   # 1/s
+  fsmc_controller.sdot_scale: {log_uniform: [[1000.0, 1000.0], [10000000.0, 10000000.0]]}   # 1/s
   fsmc_controller.kp: {log_uniform: [[10.0, 10.0], [300.0, 300.0]]}               # 1/s
 # Settled tracking error plus a price on chattering (torque above 20 Hz), summed over joints.
 objective: {rms_error_settled: 1.0, chatter_rms: 0.001}
