@@ -87,19 +87,20 @@ def test_membership_functions_are_skfuzzys_to_the_bit(points, sigma):
                                             sigma_output=0.004),   # sets underflow to 0
                                   FuzzySpec(universe_points=1001, sigma_output=0.05)])
 def test_bisected_crossings_give_the_scan_bits(rng, spec):
-    """Crossings found by bisection on the sets' monotone runs, and numpy's interpolation done
-    without its per-call arrays, give exactly what testing every segment gives."""
+    """Crossings found by bisection on the sets' monotone runs, grid-point maxima cut short by
+    the sets' order, and numpy's interpolation done without its per-call arrays, give exactly
+    what testing every segment and every set gives."""
     from uw_manipulator import _kernels as K
 
     eng = FuzzyEngine(spec)
-    U, MS, MD, MO, SL, RUNS, table = eng.kernel_args()[:7]
+    U, MS, MD, MO, SL, RUNS, ORDER, table = eng.kernel_args()[:8]
     assert RUNS.shape[1] == 2     # Gaussians: up, then down
     grid = np.linspace(-1.0, 1.0, 201)
     X = np.concatenate([rng.uniform(-1.3, 1.3, (1500, 2)), rng.normal(0.0, 0.05, (500, 2)),
                         rng.choice(grid, (200, 2)), [[np.nan, 0.1], [0.0, 0.0]]])
     for x, y in X:
-        fast = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, x, y)
-        scan = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS[:, :0], table, x, y)
+        fast = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, x, y)
+        scan = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS[:, :0], ORDER[:0], table, x, y)
         assert np.float64(fast).tobytes() == np.float64(scan).tobytes(), (x, y)
         if np.isfinite(x):
             mu = [np.interp(min(max(x, -1.0), 1.0), U, f) for f in MS]

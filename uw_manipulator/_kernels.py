@@ -323,14 +323,16 @@ def _centroid_piece(x1, x2, y1, y2):
 
 
 @njit(cache=True)
-def fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, x, y):
+def fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, x, y):
     """Crisp Mamdani output for normalised inputs ``x`` (s) and ``y`` (ṡ), both clipped to U.
 
     ``MS``, ``MD``, ``MO`` are (n_sets, len(U)) sampled membership functions of the two inputs
     and the output; ``table[i, j]`` is the output set for s-set ``i`` and ṡ-set ``j``.  ``SL``
-    holds the output sets' segment slopes and ``RUNS`` their monotone index ranges
-    (:class:`uw_manipulator.fuzzy.FuzzyEngine` makes both); with no runs (``RUNS.shape[1] ==
-    0``) every segment is tested for crossings instead, with the same result.
+    holds the output sets' segment slopes, ``RUNS`` their monotone index ranges and
+    ``ORDER[i]`` the sets by decreasing value at grid point ``i``
+    (:class:`uw_manipulator.fuzzy.FuzzyEngine` makes them); with no runs (``RUNS.shape[1] ==
+    0``) every segment is tested for crossings instead, and with no order (``ORDER.shape[0] ==
+    0``) every set enters each grid point's maximum: the same result.
 
     Same result as scikit-fuzzy's ``ControlSystemSimulation``: interpolated fuzzification, min
     AND, max accumulation, clip implication with the points where each clipped set crosses its
@@ -342,24 +344,29 @@ def fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, x, y):
     n = U.shape[0]
     x = min(max(x, U[0]), U[n - 1])
     y = min(max(y, U[0]), U[n - 1])
-    mu_s = np.empty(nset)
-    mu_d = np.empty(nset)
+    scan = RUNS.shape[1] == 0
+    nseg = max(nout * RUNS.shape[1], 1)
+    # One allocation for the scratch arrays (an allocation costs as much as a few segments).
+    work = np.empty(2 * nset + 2 * nout + nseg)
+    mu_s = work[0:nset]
+    mu_d = work[nset:2 * nset]
+    cut = work[2 * nset:2 * nset + nout]
+    pts = work[2 * nset + nout:2 * nset + 2 * nout]
+    every = work[2 * nset + 2 * nout:]
     js = _segment(U, x)
     jd = _segment(U, y)
     for i in range(nset):
         mu_s[i] = _interp(U, MS[i], x, js)
         mu_d[i] = _interp(U, MD[i], y, jd)
-    cut = np.zeros(nout)
+    cut[:] = 0.0
     for i in range(nset):
         for j in range(nset):
             w = min(mu_s[i], mu_d[j])
             k = table[i, j]
             if w > cut[k]:
                 cut[k] = w
-    scan = RUNS.shape[1] == 0
-    pts = np.empty(nout)
-    seg = np.empty(max(nout * RUNS.shape[1], 1), dtype=np.int64)
-    every = np.empty(seg.shape[0])
+    ordered = ORDER.shape[0] > 0
+    seg = np.empty(nseg, dtype=np.int64)
     total = 0 if scan else _all_crossings(U, MO, RUNS, cut, seg, every)
     nxt = 0
     num = 0.0
@@ -392,10 +399,16 @@ def fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, x, y):
             if j < m:
                 qy = _aggregate_at(MO, SL, cut, i, U[i], qx)
             else:
-                # Grid points take the exact sampled values, as np.interp returns them.
+                # Grid points take the exact sampled values, as np.interp returns them.  Sets
+                # in decreasing order of their value here: once a set's value is not above
+                # the maximum so far, no later set can raise it.
                 qy = 0.0
-                for k in range(nout):
-                    v = min(cut[k], MO[k, i + 1])
+                for r in range(nout):
+                    k = ORDER[i + 1, r] if ordered else r
+                    f = MO[k, i + 1]
+                    if ordered and f <= qy:
+                        break
+                    v = min(cut[k], f)
                     if v > qy:
                         qy = v
             a, b = _centroid_piece(px, qx, py, qy)
@@ -445,7 +458,7 @@ N_MEM = 5
 
 @njit(cache=True)
 def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
-                 U, MS, MD, MO, SL, RUNS, table, grid, S, use_surface, out):
+                 U, MS, MD, MO, SL, RUNS, ORDER, table, grid, S, use_surface, out):
     """One sampled control update; writes τ and the internals into ``out``.
 
     ``mem`` holds the controller's memory and is updated in place.  Returns nothing; ``out[10:12]``
@@ -492,7 +505,7 @@ def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
             if use_surface:
                 tf = surface_eval(grid, S, xs, xd)
             else:
-                tf = fuzzy_eval(U, MS, MD, MO, SL, RUNS, table, xs, xd)
+                tf = fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, xs, xd)
             sw = G[G_EPS + j] * tf
         out[6 + j] = sw
         out[8 + j] = tf
@@ -569,7 +582,8 @@ def trajectory_eval(kind, TP, t, out):
 
 @njit(cache=True)
 def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G, dt, mem,
-                U, MS, MD, MO, SL, RUNS, table, grid, S, use_surface, max_rate, T, X, R, OUT):
+                U, MS, MD, MO, SL, RUNS, ORDER, table, grid, S, use_surface, max_rate, T, X, R,
+                OUT):
     """Run ``T.shape[0]`` control periods; fill the rows of ``T`` (t_k, s), ``X`` (state at t_k),
     ``R`` (θd, θ̇d, θ̈d) and ``OUT`` (the controller's output vector).
 
@@ -590,7 +604,7 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
         R[k, 2:4] = ref[1]
         R[k, 4:6] = ref[2]
         control_step(mode, Pn, use_model, G, dt, mem, x[0:2], x[2:4], ref[0], ref[1], ref[2],
-                     U, MS, MD, MO, SL, RUNS, table, grid, S, use_surface, out)
+                     U, MS, MD, MO, SL, RUNS, ORDER, table, grid, S, use_surface, out)
         OUT[k, :] = out
         integrate(P, D, x, out[10], out[11], tk, h, substeps)
         if max_rate >= 0.0:

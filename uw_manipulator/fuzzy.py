@@ -129,9 +129,10 @@ class FuzzyEngine:
         # What the inference kernel would otherwise recompute on every call: the output sets'
         # slope on each segment (np.interp's own expression, so the same bits) and the index
         # ranges on which each is monotone (a Gaussian has two), where cut crossings are found
-        # by bisection.
+        # by bisection; and, per grid point, the sets by decreasing value.
         self.slopes = (np.diff(self.mf_output, axis=1) / np.diff(self.universe))
         self.runs = monotone_runs(self.mf_output)
+        self.order = np.ascontiguousarray(np.argsort(-self.mf_output, axis=0, kind="stable").T)
         self.grid = np.linspace(-1.0, 1.0, 2)
         self.surface = np.zeros((2, 2))
         if lookup_points:
@@ -141,7 +142,7 @@ class FuzzyEngine:
         """Crisp output τ_f ∈ [−1, 1] for normalised inputs (clipped to [−1, 1])."""
         from uw_manipulator import _kernels as K    # numba only when inference runs
 
-        return K.fuzzy_eval(*self.kernel_args()[:7], float(s_norm), float(sdot_norm))
+        return K.fuzzy_eval(*self.kernel_args()[:8], float(s_norm), float(sdot_norm))
 
     def evaluate_lookup(self, s_norm: float, sdot_norm: float) -> float:
         """Bilinear interpolation of the precomputed control surface."""
@@ -158,10 +159,10 @@ class FuzzyEngine:
         return g, S
 
     def kernel_args(self):
-        """Arrays the compiled controller kernel needs (``U, MS, MD, MO, SL, RUNS, table, grid,
-        S``; the first seven are :func:`~uw_manipulator._kernels.fuzzy_eval`'s)."""
+        """Arrays the compiled controller kernel needs (``U, MS, MD, MO, SL, RUNS, ORDER,
+        table, grid, S``; the first eight are :func:`~uw_manipulator._kernels.fuzzy_eval`'s)."""
         return (self.universe, self.mf_input, self.mf_input, self.mf_output, self.slopes,
-                self.runs, self.table, self.grid, self.surface)
+                self.runs, self.order, self.table, self.grid, self.surface)
 
     def to_skfuzzy(self):
         """The same system as a ``skfuzzy.control.ControlSystemSimulation`` (for checks)."""
