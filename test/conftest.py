@@ -48,7 +48,8 @@ def graph(tmp_path):
 def dask_client():
     """One Dask LocalCluster (two worker processes) shared by the study tests."""
     from uw_manipulator.studies.engine import Cluster
+    from uw_manipulator.studies.runner import warm_up
 
     with Cluster(workers=2) as client:
-        client.run(__import__("uw_manipulator.studies.runner", fromlist=["warm_up"]).warm_up)
+        client.run(warm_up)     # the workers load the compiled kernels before the first test
         yield client
