@@ -252,11 +252,11 @@ def _markdown(summary, worst, spec) -> str:
             cells.append(f"{t['change_over_range']:+.3g} ({t['r']:+.2f})" if t else "–")
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     lines += ["", "Worst runs (rerun with the command shown):", "",
-              "| run | controller | status | settled RMS error, worse joint (rad) | params |",
+              "| run | controller | status | settled RMS error, worse joint (rad) | rerun |",
               "|---|---|---|---|---|"]
     for w in worst:
         lines.append(f"| {w['run_id']} | {w['controller']} | {w['status']} | "
-                     f"{w['rms_error_settled_worse']:.4g} | `{w['params']}` |")
+                     f"{w['rms_error_settled_worse']:.4g} | `{w['command']}` |")
     return "\n".join(lines) + "\n"
 
 
