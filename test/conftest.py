@@ -42,3 +42,14 @@ def graph(tmp_path):
         yield h
     finally:
         h.cleanup()
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """One Dask LocalCluster (two worker processes) shared by the study tests."""
+    from uw_manipulator.studies.engine import Cluster
+    from uw_manipulator.studies.runner import warm_up
+
+    with Cluster(workers=2) as client:
+        client.run(warm_up)     # the workers load the compiled kernels before the first test
+        yield client

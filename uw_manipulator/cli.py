@@ -30,7 +30,7 @@ def _params_files(names):
 def cmd_simulate(args) -> int:
     from uw_manipulator import config
     from uw_manipulator.metrics import summarize
-    from uw_manipulator.simulator import simulate
+    from uw_manipulator.simulator import simulate_compiled
 
     files = config.load_yaml(_params_files(args.params))
     plant_p = config.node_params(files, "plant")
@@ -46,8 +46,8 @@ def cmd_simulate(args) -> int:
     controller = config.build_controller(args.controller, ctrl_p)
     traj = config.build_trajectory(traj_p)
     t0 = time.perf_counter()
-    res = simulate(plant, controller, traj, dt=plant_p["dt"], duration=duration,
-                   substeps=plant_p["substeps"] or None, x0=config.initial_state(plant_p))
+    res = simulate_compiled(plant, controller, traj, dt=plant_p["dt"], duration=duration,
+                            substeps=plant_p["substeps"] or None, x0=config.initial_state(plant_p))
     wall = time.perf_counter() - t0
     m = summarize(res)
     print(f"{args.controller}: {len(res.t)} steps of {res.meta['dt'] * 1e3:g} ms in {wall:.3f} s; "
@@ -59,6 +59,16 @@ def cmd_simulate(args) -> int:
         res.save(args.out)
         print(f"wrote {args.out}")
     return 0
+
+
+def cmd_sweep(args) -> int:
+    from uw_manipulator.studies.commands import sweep_command
+    return sweep_command(args)
+
+
+def cmd_tune(args) -> int:
+    from uw_manipulator.studies.commands import tune_command
+    return tune_command(args)
 
 
 def cmd_node(args) -> int:
@@ -351,6 +361,28 @@ def build_parser() -> argparse.ArgumentParser:
                     help="graphs run at once, each on its own ROS domain (default: 2 on a "
                          "machine with 2 cores or more); results do not depend on it")
     sp.set_defaults(func=cmd_paper)
+
+    # Parameter studies (INTERFACES.md, Studies; README, Studies).
+    for name, func, text in (("sweep", cmd_sweep, "parameter study: controllers x samples of a "
+                              "spec, on Dask, into DIR/runs.parquet and DIR/report/"),
+                             ("tune", cmd_tune, "Optuna search of controller gains, robust over "
+                              "model mismatch, into DIR/best.yaml")):
+        sp = sub.add_parser(name, help=text, description=text)
+        sp.add_argument("spec", metavar="SPEC.yaml")
+        sp.add_argument("--out", metavar="DIR", help="output directory (default: the spec's name)")
+        where = sp.add_mutually_exclusive_group()
+        where.add_argument("--workers", type=int, metavar="N", help="local worker processes "
+                           "(default: one per core)")
+        where.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler "
+                           "(tcp://host:8786) instead of a local cluster")
+        if name == "sweep":
+            sp.add_argument("--resume", action="store_true", help="skip the runs already in DIR")
+        else:
+            sp.add_argument("--trials", type=int, metavar="N", help="finished trials to reach "
+                            "(default: the spec's)")
+            sp.add_argument("--storage", metavar="URL", help="Optuna storage (default: "
+                            "sqlite:///DIR/study.db)")
+        sp.set_defaults(func=func)
     return ap
 
 

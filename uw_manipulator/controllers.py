@@ -28,7 +28,9 @@ _MAY_BE_ZERO = {"ki"}
 
 # Same dtypes and ranks as a real engine's arrays, for controllers without fuzzy inference.
 _NO_FUZZY = (np.linspace(-1.0, 1.0, 3), np.zeros((5, 3)), np.zeros((5, 3)), np.zeros((5, 3)),
-             np.zeros((5, 5), dtype=np.int64), np.linspace(-1.0, 1.0, 2), np.zeros((2, 2)))
+             np.zeros((5, 2)), np.zeros((5, 0, 3), dtype=np.int64),
+             np.zeros((0, 5), dtype=np.int64), np.zeros((5, 5), dtype=np.int64),
+             np.linspace(-1.0, 1.0, 2), np.zeros((2, 2)))
 
 
 def _pair(name, value, allow_zero=False, allow_inf=False):
@@ -113,6 +115,13 @@ class Controller:
         z = np.zeros(2)
         self.compute(z, z, z, z, z)
         self.reset()
+
+    def kernel_args(self) -> tuple:
+        """The arguments of :func:`~uw_manipulator._kernels.control_step` that precede the
+        sample and follow ``mem``: ``(mode, Pn, use_model, G, dt), (U, MS, MD, MO, table, grid,
+        S, use_surface)``, as :meth:`compute` passes them (for the compiled closed loop)."""
+        return ((self.mode, self._Pn, self.nominal is not None, self.G, self.dt),
+                (*self._fuzzy_args, self._use_surface))
 
     def compute(self, q, dq, qd, dqd, ddqd) -> np.ndarray:
         """One control update at the current sample; returns τ (N·m), a length-2 view.
