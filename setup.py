@@ -40,6 +40,8 @@ setup(
         "matplotlib>=3.8",
         "mcap>=1.6",  # Writer.flush
         "mcap-ros2-support>=0.5",
+        "zstandard>=0.21",  # MCAP chunks, read directly by bag.reader
+        "lz4>=4",
     ],
     extras_require={
         # On a ROS 2 Jazzy install from apt these come with ROS; in a plain venv, take the wheels.

@@ -215,11 +215,20 @@ def test_rosbags_yields_every_message_with_published_values(recorded):
     got = rosbags_read(recorded)
     for topic in LOCKSTEP_TOPICS:
         assert len(got[topic]) == expected_count(topic, 500), topic
-    run = read_run(recorded)
-    pos = np.array([m.position for _, m in got["/joint_states"]])
-    np.testing.assert_array_equal(pos, run.q)
+    run = read_run(recorded)        # decoded from the raw CDR by bag.cdr, rosbags apart
+    states = [m for _, m in got["/joint_states"]]
+    np.testing.assert_array_equal([m.position for m in states], run.q)
+    np.testing.assert_array_equal([m.velocity for m in states], run.dq)
+    np.testing.assert_array_equal([m.effort for m in states[1:]], run.tau[:-1])
     cmds = np.array([m.data for _, m in got["/effort_controller/commands"]])
     np.testing.assert_array_equal(cmds[:-1], run.tau[:-1])
+    np.testing.assert_array_equal(cmds[-1], run.tau[-1])
+    points = [m.points[0] for _, m in got["/reference_trajectory"]][:500]  # same stamps
+    for name, field in (("qd", "positions"), ("dqd", "velocities"), ("ddqd", "accelerations")):
+        np.testing.assert_array_equal([getattr(p, field) for p in points], getattr(run, name))
+    internals = np.array([m.data for _, m in got["/fsmc_controller/internals"]])
+    np.testing.assert_array_equal(internals[:, 0:2], run.internals["s"])
+    np.testing.assert_array_equal(internals[:, 8:10], run.internals["tau_f"])
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
               for _, m in got["/reference_trajectory"]]
     assert stamps == [k * 1_000_000 for k in range(500 + LOOKAHEAD)]

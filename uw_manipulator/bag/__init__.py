@@ -5,7 +5,8 @@ A bag is a directory ``<name>/`` with ``metadata.yaml`` (rosbag2 version 9, Jazz
 ``cdr`` messages, channel metadata ``offered_qos_profiles`` equal to metadata.yaml's).
 
 Each concern has its module: :mod:`~uw_manipulator.bag.schema` (message definitions, QoS
-strings), :mod:`~uw_manipulator.bag.writer`, :mod:`~uw_manipulator.bag.reader`,
+strings), :mod:`~uw_manipulator.bag.writer`, :mod:`~uw_manipulator.bag.reader` (with
+:mod:`~uw_manipulator.bag.cdr`, vectorised CDR decoding),
 :mod:`~uw_manipulator.bag.repair` and :mod:`~uw_manipulator.bag.logtime` (the recorder's timing
 rules).  The names below are loaded on first use, so a process that only writes bags does not
 import the reader's dependencies, and the other way round.
@@ -24,7 +25,7 @@ _EXPORTS = {
     "COMPRESSION": "writer",
     "bag_file": "reader", "iter_messages": "reader", "channel_info": "reader",
     "has_summary": "reader", "decode_messages": "reader", "read_run": "reader",
-    "read_metadata": "reader",
+    "read_metadata": "reader", "read_topics": "reader", "run_topics": "reader",
     "repair": "repair",
     "LogClock": "logtime", "cdr_stamp_ns": "logtime",
 }

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import io
+import struct
 from pathlib import Path
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader
 
 from uw_manipulator.bag import BagError
@@ -88,54 +91,269 @@ def decode_messages(path, topics=None):
         yield ch.topic, rec.log_time, dec(rec.data)
 
 
-def read_run(path):
+#: MCAP opcodes, and the bytes of a Message record before its data (opcode, record length,
+#: channel id, sequence, log time, publish time).
+_CHUNK, _MESSAGE_INDEX, _MESSAGE = 0x06, 0x07, 0x05
+_MESSAGE_HEAD = 1 + 8 + 2 + 4 + 8 + 8
+
+
+def read_topics(path, topics) -> dict:
+    """The serialized messages of some topics, in file order, without a Python object per
+    message where the file has its index.
+
+    Parameters
+    ----------
+    path : path
+        A bag directory or its MCAP file (complete, or truncated: then read record by record).
+    topics : iterable of str, or callable
+        Topic names, or a predicate ``(topic, type) -> bool``.
+
+    Returns
+    -------
+    dict
+        ``{topic: (type, cdr.Messages)}`` for each selected topic the file has a channel for.
+    """
+    pick = topics if callable(topics) else (lambda t, _ty, s=frozenset(topics): t in s)
+    with open(bag_file(path), "rb") as fh:
+        try:
+            summary = make_reader(fh).get_summary()
+        except (McapError, EOFError, ValueError, struct.error):
+            summary = None                              # truncated: no summary
+        if summary is not None and summary.statistics is not None:
+            fh.seek(0)
+            got = _read_indexed(fh.read(), summary, pick)
+            if got is not None:
+                return got
+    return _read_streamed(path, pick)
+
+
+def _read_indexed(data: bytes, summary, pick):
+    """:func:`read_topics` through the chunk and message indexes: chunks are decompressed whole
+    and each message is located by its index entry; ``None`` where the indexes do not account
+    for every message the statistics count (then the caller reads record by record)."""
+    import numpy as np
+
+    from uw_manipulator.bag.cdr import Messages
+
+    types = {cid: summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
+             for cid, ch in summary.channels.items()}
+    wanted = {cid for cid, ch in summary.channels.items() if pick(ch.topic, types[cid])}
+    found = {cid: ([], []) for cid in wanted}           # record offsets, log times
+    chunks, base = [], 0
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        ids = [cid for cid in wanted if cid in ci.message_index_offsets]
+        if ci.message_index_offsets and not ids:
+            continue                                    # nothing wanted in this chunk
+        records = _chunk_records(data, ci.chunk_start_offset)
+        if records is None:
+            return None
+        if not ci.message_index_offsets:                # a chunk written without its index
+            located = _scan_chunk(records, wanted)
+        else:
+            located = {cid: _index_entries(data, ci.message_index_offsets[cid]) for cid in ids}
+        for cid, (offsets, times) in located.items():
+            found[cid][0].append(offsets + base)
+            found[cid][1].append(times)
+        chunks.append(records)
+        base += len(records)
+    buf = np.frombuffer(b"".join(chunks), np.uint8)
+    counts = summary.statistics.channel_message_counts
+    per_topic: dict[str, list] = {}
+    for cid, (offs, times) in found.items():
+        off = np.concatenate(offs) if offs else np.zeros(0, np.int64)
+        lt = np.concatenate(times) if times else np.zeros(0, np.int64)
+        if len(off) != counts.get(cid, 0):
+            return None
+        if len(off) and (np.any(off + _MESSAGE_HEAD > len(buf)) or np.any(buf[off] != _MESSAGE)):
+            return None
+        length = _u64(buf, off + 1)                     # record length after opcode and length
+        per_topic.setdefault(summary.channels[cid].topic, []).append(
+            (types[cid], off + _MESSAGE_HEAD, length - (_MESSAGE_HEAD - 9), lt))
+    out = {}
+    for topic, parts in per_topic.items():
+        start = np.concatenate([p[1] for p in parts])
+        order = np.argsort(start, kind="stable")        # file order (several channels of a topic)
+        size = np.concatenate([p[2] for p in parts])[order]
+        lt = np.concatenate([p[3] for p in parts])[order]
+        out[topic] = (parts[0][0], Messages(buf, start[order], size, lt))
+    return out
+
+
+def _u64(buf, at):
+    """Little-endian uint64 at each offset ``at`` of a uint8 array, as int64."""
+    import numpy as np
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    if not len(at):
+        return np.zeros(0, np.int64)
+    return np.ascontiguousarray(sliding_window_view(buf, 8)[at]).view("<u8")[:, 0].astype(
+        np.int64)
+
+
+def _chunk_records(data: bytes, at: int):
+    """The decompressed records of the Chunk record at file offset ``at`` (``None``: not a chunk,
+    or a compression this reader lacks)."""
+    if data[at] != _CHUNK:
+        return None
+    stream = ReadDataStream(io.BytesIO(memoryview(data)[at + 9:]))
+    chunk = Chunk.read(stream)
+    if chunk.compression == "zstd":
+        import zstandard
+
+        return zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    if chunk.compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(chunk.data)
+    return bytes(chunk.data) if chunk.compression == "" else None
+
+
+def _index_entries(data: bytes, at: int):
+    """(record offsets, log times) of the MessageIndex record at file offset ``at``."""
+    import numpy as np
+
+    if data[at] != _MESSAGE_INDEX:
+        raise BagError(f"no message index at offset {at}")
+    n = struct.unpack_from("<I", data, at + 11)[0] // 16
+    pairs = np.frombuffer(data, "<u8", 2 * n, at + 15).reshape(n, 2).astype(np.int64)
+    return pairs[:, 1], pairs[:, 0]
+
+
+def _scan_chunk(records: bytes, wanted):
+    """(record offsets, log times) per wanted channel, by walking the chunk's records."""
+    import numpy as np
+
+    found: dict[int, tuple[list, list]] = {}
+    pos, end = 0, len(records)
+    while pos + 9 <= end:
+        op, length = struct.unpack_from("<BQ", records, pos)
+        if op == _MESSAGE:
+            cid, _, log_time = struct.unpack_from("<HIQ", records, pos + 9)
+            if cid in wanted:
+                found.setdefault(cid, ([], []))[0].append(pos)
+                found[cid][1].append(log_time)
+        pos += 9 + length
+    return {cid: (np.array(o, np.int64), np.array(t, np.int64)) for cid, (o, t) in found.items()}
+
+
+def _read_streamed(path, pick) -> dict:
+    """:func:`read_topics` record by record (a truncated file, or one without an index)."""
+    from uw_manipulator.bag.cdr import Messages
+
+    got: dict[str, tuple[str, list, list]] = {}
+    for ch, schema, rec in _stream(path):
+        entry = got.get(ch.topic)
+        if entry is None:
+            if not pick(ch.topic, schema.name):
+                continue
+            entry = got[ch.topic] = (schema.name, [], [])
+        entry[1].append(rec.data)
+        entry[2].append(rec.log_time)
+    return {t: (ty, Messages.from_list(d, lt)) for t, (ty, d, lt) in got.items()}
+
+
+def run_topics(topics: dict, namespace: str | None = None) -> dict:
+    """The topics of one run among a bag's ``{topic: type}``: ``states``, ``reference``,
+    ``commands`` and ``internals`` (``None`` where absent).
+
+    The run is the one of ``namespace``; by default the only one with a
+    sensor_msgs/JointState topic ``<ns>/joint_states``, or the root namespace's where several
+    are.  Internals are a Float64MultiArray ``<ns>/<node>/internals``, a controller's of
+    :data:`~uw_manipulator.names.CONTROLLERS` first.
+    """
+    from uw_manipulator import names as N
+
+    suffix = "/" + N.JOINT_STATES
+    states = sorted(t for t, ty in topics.items() if ty == N.JOINT_STATE_TYPE
+                    and t.endswith(suffix))
+    if namespace is not None:
+        want = N.resolve(N.JOINT_STATES, namespace)
+        states = [t for t in states if t == want]
+    elif len(states) > 1:
+        root = N.resolve(N.JOINT_STATES)
+        if root not in states:
+            raise BagError(f"several runs in one bag ({', '.join(states)}): pick a namespace")
+        states = [root]
+    if not states:
+        return {}
+    ns = states[0][:-len(suffix)] or "/"
+
+    def typed(name, ty):
+        t = N.resolve(name, ns)
+        return t if topics.get(t) == ty else None
+
+    prefix = N.resolve("", ns).rstrip("/") + "/"
+    internals = [t for t, ty in topics.items() if ty == N.ARRAY_TYPE
+                 and t.startswith(prefix) and t.endswith("/internals")
+                 and t[len(prefix):].count("/") == 1]
+    known = {N.resolve(N.INTERNALS, ns, node) for node in N.CONTROLLERS.values()}
+    internals.sort(key=lambda t: (t not in known, t))
+    return {"states": states[0], "reference": typed(N.REFERENCE, N.TRAJECTORY_TYPE),
+            "commands": typed(N.COMMANDS, N.ARRAY_TYPE), "internals": internals}
+
+
+def read_run(path, namespace: str | None = None):
     """A recorded run as a :class:`~uw_manipulator.simulator.SimResult`.
 
-    One row per ``/joint_states`` message; the reference of the same stamp; τ_k is the effort of
-    the next state (the torque applied over that step) and, for the last row, the last command;
-    controller internals (``/<controller>/internals``) by order when their count matches.
+    One row per joint-state message (``<ns>/joint_states``, see :func:`run_topics`), in file
+    order: θ (rad), θ̇ (rad/s) of ``joint1, joint2`` picked by name; the reference of the same
+    stamp (the last one recorded for it; NaN where none, or where its first point does not
+    hold two positions, two velocities and two or no accelerations, as controllers reject
+    such references; no accelerations count as 0); τ_k (N·m) is the effort of the next state
+    (the torque applied over that step) and, for the last row, the last command; controller
+    internals (``<ns>/<controller>/internals``) when one message per state was recorded.
+    Decoded with :mod:`uw_manipulator.bag.cdr` from the raw bytes of these topics only.
     """
     import numpy as np
 
+    from uw_manipulator.bag import cdr
     from uw_manipulator.controllers import INTERNAL_NAMES
-    from uw_manipulator.simulator import SimResult, ns_to_s, stamp_ns
+    from uw_manipulator.simulator import SimResult, ns_to_s
 
-    states, refs, cmds, internals, controller = [], {}, [], [], None
-    for topic, _, msg in decode_messages(path):
-        if topic == "/joint_states":
-            names = list(msg.name)
-            idx = [names.index("joint1"), names.index("joint2")]
-            states.append((stamp_ns(msg.header.stamp), [msg.position[i] for i in idx],
-                           [msg.velocity[i] for i in idx],
-                           [msg.effort[i] for i in idx] if len(msg.effort) else [np.nan] * 2))
-        elif topic == "/reference_trajectory":
-            pt = msg.points[0]
-            refs[stamp_ns(msg.header.stamp)] = (list(pt.positions), list(pt.velocities),
-                                           list(pt.accelerations) or [0.0, 0.0])
-        elif topic == "/effort_controller/commands":
-            cmds.append(list(msg.data))
-        elif topic.endswith("/internals"):
-            controller = topic.strip("/").split("/")[0]
-            internals.append(list(msg.data))
-    if not states:
-        raise BagError(f"{path}: no /joint_states messages")
-    n = len(states)
-    nan3 = ([np.nan] * 2,) * 3
-    t = np.array([ns_to_s(s[0]) for s in states])
-    q = np.array([s[1] for s in states])
-    dq = np.array([s[2] for s in states])
-    R = [refs.get(s[0], nan3) for s in states]
-    tau = np.array([states[k + 1][3] for k in range(n - 1)]
-                   + [cmds[-1] if cmds else [np.nan] * 2]).reshape(n, 2)
-    ints = {}
-    if len(internals) == n:
-        arr = np.array(internals)
-        ints = {name: arr[:, 2 * i:2 * i + 2] for i, name in enumerate(INTERNAL_NAMES)}
-    meta = {"source": str(path), "controller": (controller or "").replace("_controller", ""),
-            "commands": len(cmds)}
-    return SimResult(t=t, q=q, dq=dq, qd=np.array([r[0] for r in R]),
-                     dqd=np.array([r[1] for r in R]), ddqd=np.array([r[2] for r in R]),
-                     tau=tau, internals=ints, meta=meta)
+    from uw_manipulator import names as N
+
+    got = read_topics(path, lambda _t, ty: ty in (N.JOINT_STATE_TYPE, N.TRAJECTORY_TYPE,
+                                                    N.ARRAY_TYPE))
+    chosen = run_topics({t: ty for t, (ty, _) in got.items()}, namespace)
+    if not chosen or not len(got[chosen["states"]][1]):
+        raise BagError(f"{path}: no joint states (sensor_msgs/JointState <ns>/joint_states)")
+
+    js = cdr.joint_states(got[chosen["states"]][1])
+    n = len(js.stamp)
+    qd, dqd, ddqd = (np.full((n, 2), np.nan) for _ in range(3))
+    if chosen["reference"] in got:
+        refs = cdr.references(got[chosen["reference"]][1])
+        c = refs.counts
+        ok = (c[:, 0] == 2) & (c[:, 1] == 2) & ((c[:, 2] == 2) | (c[:, 2] == 0))
+        acc = np.where((c[:, 2] == 0)[:, None], 0.0, refs.accelerations)
+        stamp, vals = refs.stamp[ok], np.hstack([refs.positions, refs.velocities, acc])[ok]
+        # The last reference recorded for a stamp wins: sort stably, keep each run's last.
+        order = np.argsort(stamp, kind="stable")
+        stamp, vals = stamp[order], vals[order]
+        last = np.append(stamp[1:] != stamp[:-1], True) if len(stamp) else stamp.astype(bool)
+        stamp, vals = stamp[last], vals[last]
+        at = np.minimum(np.searchsorted(stamp, js.stamp), max(len(stamp) - 1, 0))
+        hit = (stamp[at] == js.stamp) if len(stamp) else np.zeros(n, bool)
+        qd[hit], dqd[hit], ddqd[hit] = vals[at[hit], 0:2], vals[at[hit], 2:4], vals[at[hit], 4:6]
+    cmds = cdr.multiarrays(got[chosen["commands"]][1]) if chosen["commands"] in got else None
+    last_cmd = np.full(2, np.nan)
+    if cmds is not None and len(cmds.length) and cmds.length[-1] == 2:
+        last_cmd = cmds.row(len(cmds.length) - 1)
+    tau = np.vstack([js.effort[1:], last_cmd[None, :]])
+    ints, controller = {}, ""
+    for topic in chosen["internals"]:
+        arr = cdr.multiarrays(got[topic][1]) if topic in got else None
+        if arr is not None and len(arr.length) == n and np.all(arr.length == 2 * len(
+                INTERNAL_NAMES)):
+            ints = {name: arr.data[:, 2 * i:2 * i + 2] for i, name in enumerate(INTERNAL_NAMES)}
+            controller = topic.rsplit("/", 2)[-2]
+            break
+    if not controller and chosen["internals"]:
+        controller = chosen["internals"][0].rsplit("/", 2)[-2]
+    meta = {"source": str(path), "controller": controller.replace("_controller", ""),
+            "commands": 0 if cmds is None else len(cmds.length)}
+    return SimResult(t=ns_to_s(js.stamp), q=js.position, dq=js.velocity, qd=qd, dqd=dqd,
+                     ddqd=ddqd, tau=tau, internals=ints, meta=meta)
 
 
 def read_metadata(path) -> dict:
