@@ -24,7 +24,9 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- numba, scikit-fuzzy, mcap and mcap-ros2-support come from pip (no rosdep keys). -->
+  <exec_depend>python3-pil</exec_depend>
+  <!-- numba, scikit-fuzzy, mcap and mcap-ros2-support (with zstandard and lz4) come from pip
+       (no rosdep keys). -->
 
   <test_depend>python3-pytest</test_depend>
 

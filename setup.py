@@ -42,6 +42,7 @@ setup(
         "mcap-ros2-support>=0.5",
         "zstandard>=0.21",  # MCAP chunks, read directly by bag.reader
         "lz4>=4",
+        "pillow>=10.1",  # arms.gif (ImageFont.load_default(size))
     ],
     extras_require={
         # On a ROS 2 Jazzy install from apt these come with ROS; in a plain venv, take the wheels.

@@ -1,4 +1,5 @@
-"""Figures like the paper's; every function returns ``(fig, axes)`` and never shows them.
+"""Figures like the paper's; every figure function returns ``(fig, axes)`` and never shows
+them; :func:`animate_arms` writes a GIF with Pillow.
 
 Inputs are ``{label: SimResult}`` mappings (ordered); angles in rad, torques in N·m, time in s.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 import math
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -133,43 +135,104 @@ def plot_control_surface(engine: FuzzyEngine | None = None, points: int = 41):
     return fig, np.array([[ax]])
 
 
+#: GIF palette (index: RGB): background, ink, grid, actual arm (matplotlib's tab:orange), desired.
+_PALETTE = [(255, 255, 255), (0, 0, 0), (225, 225, 225), (255, 127, 14), (60, 60, 60)]
+_WHITE, _INK, _GRID, _ARM, _DESIRED = range(5)
+
+
+def _dashed(draw, p, q, width, dash=9.0, gap=6.0):
+    """A dashed segment from ``p`` to ``q`` (pixels); Pillow draws solid lines only."""
+    length = math.hypot(q[0] - p[0], q[1] - p[1])
+    if length == 0:
+        return
+    ux, uy = (q[0] - p[0]) / length, (q[1] - p[1]) / length
+    s = 0.0
+    while s < length:
+        e = min(s + dash, length)
+        draw.line([(p[0] + ux * s, p[1] + uy * s), (p[0] + ux * e, p[1] + uy * e)],
+                  fill=_DESIRED, width=width)
+        s = e + gap
+
+
 def animate_arms(results: dict, l1: float, l2: float, path, fps: int = 20,
-                 duration: float | None = None):
-    """GIF of each run's arm (solid) against the desired pose (dashed); returns (fig, axes)."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
+                 duration: float | None = None, size: int = 320) -> int:
+    """GIF of each run's arm (solid, joints as dots) against the desired pose (dashed, drawn
+    over it), one panel per run, side by side; returns the number of frames.
+
+    Drawn with Pillow straight into a 5-colour palette image (no matplotlib figure per frame,
+    no colour quantisation).
+
+    Parameters
+    ----------
+    results : dict
+        ``{label: SimResult}``; the frames follow the first run's time.
+    l1, l2 : float
+        Link lengths, m.
+    path : path
+        The GIF to write.
+    fps : int
+        Frames per second of sim time (and of playback).
+    duration : float, optional
+        Sim time shown, s (default: the whole first run).
+    size : int
+        Panel width and height, pixels.
+    """
+    from PIL import Image, ImageDraw, ImageFont
 
     labels = list(results)
-    fig, axes = plt.subplots(1, len(labels), figsize=(4 * len(labels), 4), squeeze=False)
-    reach = l1 + l2
-    lines = []
-    for ax, label in zip(axes[0], labels):
-        ax.set_xlim(-1.1 * reach, 1.1 * reach)
-        ax.set_ylim(-1.1 * reach, 1.1 * reach)
-        ax.set_aspect("equal")
-        ax.set_title(label, fontsize=10)
-        ax.grid(alpha=0.3)
-        des, = ax.plot([], [], "k--", lw=1.5, label="desired")
-        act, = ax.plot([], [], "o-", lw=4, ms=8, color="tab:orange", label="actual")
-        txt = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=9)
-        lines.append((des, act, txt))
-    axes[0, 0].legend(loc="lower left", fontsize=8)
     first = results[labels[0]]
     t_end = first.t[-1] if duration is None else min(duration, first.t[-1])
-    frames = np.arange(0.0, t_end, 1.0 / fps)
+    frames_t = np.arange(0.0, t_end, 1.0 / fps)
+    reach = 1.1 * (l1 + l2)
+    scale = size / (2 * reach)                          # pixels per metre
+    font = ImageFont.load_default(size=max(10, size // 24))
 
-    def pts(q):
+    def px(i, x, y):
+        """Panel ``i``'s pixel of the point (x, y) m (y up)."""
+        return (i * size + size / 2 + x * scale, size / 2 - y * scale)
+
+    def pose(q):
         x1, y1 = l1 * math.cos(q[0]), l1 * math.sin(q[0])
-        return [0, x1, x1 + l2 * math.cos(q[0] + q[1])], [0, y1, y1 + l2 * math.sin(q[0] + q[1])]
+        a = q[0] + q[1]
+        return [(0.0, 0.0), (x1, y1), (x1 + l2 * math.cos(a), y1 + l2 * math.sin(a))]
 
-    def update(t):
-        for (des, act, txt), label in zip(lines, labels):
+    background = Image.new("P", (size * len(labels), size), _WHITE)
+    background.putpalette([c for rgb in _PALETTE for c in rgb])
+    draw = ImageDraw.Draw(background)
+    grid = [g for g in matplotlib.ticker.MaxNLocator(8).tick_values(-reach, reach)
+            if abs(g) < reach]
+    for i, label in enumerate(labels):
+        for g in grid:
+            draw.line([px(i, g, -reach), px(i, g, reach)], fill=_GRID)
+            draw.line([px(i, -reach, g), px(i, reach, g)], fill=_GRID)
+        draw.rectangle([i * size, 0, (i + 1) * size - 1, size - 1], outline=_INK)
+        draw.text((i * size + size / 2, 6), str(label), fill=_INK, font=font, anchor="ma")
+    y = size - 10
+    _dashed(draw, (10, y), (40, y), 2)
+    draw.text((46, y), "desired", fill=_INK, font=font, anchor="lm")
+    draw.line([(110, y), (140, y)], fill=_ARM, width=5)
+    draw.text((146, y), "actual", fill=_INK, font=font, anchor="lm")
+
+    frames = []
+    for t in frames_t:
+        img = background.copy()
+        draw = ImageDraw.Draw(img)
+        for i, label in enumerate(labels):
             r = results[label]
             k = min(int(np.searchsorted(r.t, t)), len(r.t) - 1)
-            des.set_data(*pts(r.qd[k]))
-            act.set_data(*pts(r.q[k]))
-            txt.set_text(f"t = {r.t[k]:.2f} s")
-        return [x for trio in lines for x in trio]
-
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
-    return fig, axes
+            act = [px(i, *p) for p in pose(r.q[k])]
+            draw.line(act, fill=_ARM, width=6, joint="curve")
+            for x, yy in act:
+                draw.ellipse([x - 5, yy - 5, x + 5, yy + 5], fill=_ARM)
+            # The desired pose on top, so that it shows where the arm covers it.
+            des = [px(i, *p) for p in pose(r.qd[k])] if np.all(np.isfinite(r.qd[k])) else []
+            for a, b in zip(des, des[1:]):
+                _dashed(draw, a, b, 2)
+            draw.text(((i + 1) * size - 8, size - 6), f"t = {r.t[k]:.2f} s", fill=_INK,
+                      font=font, anchor="rs")
+        frames.append(img)
+    if not frames:
+        frames = [background]
+    frames[0].save(path, save_all=True, append_images=frames[1:],
+                   duration=round(1000 / fps), loop=0)
+    return len(frames)

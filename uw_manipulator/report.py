@@ -116,9 +116,8 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
             pick = dict(list(runs.items())[:2])
         if pick:
             gif = "arms.gif"
-            fig, _ = plotting.animate_arms(pick, arm[0], arm[1], out / gif, fps=12)
-            plt.close(fig)
-            progress("report: animation arms.gif")
+            n = plotting.animate_arms(pick, arm[0], arm[1], out / gif, fps=12)
+            progress(f"report: animation {gif} ({n} frames)")
     _write_html(out, sections, gif)
     return metrics
 
