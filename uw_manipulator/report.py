@@ -49,16 +49,33 @@ def _slug(title: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in title.lower()).strip("_")[:40]
 
 
-def metrics_markdown(metrics: dict) -> str:
-    """One table: a row per run, a column per metric and joint."""
+def metrics_table(metrics: dict) -> tuple[list[str], list[list[str]]]:
+    """``{run: summarize(...)}`` as a header (run, then a column per metric with both joints)
+    and one row of cells per run (plain text, values ``j1 / j2`` to 4 significant digits)."""
     keys = list(METRIC_LABELS)
-    head = "| run | " + " | ".join(f"{METRIC_LABELS[k][0]} ({METRIC_LABELS[k][1]}) j1 / j2"
-                                   for k in keys) + " |"
-    lines = [head, "|" + "---|" * (len(keys) + 1)]
-    for name, m in metrics.items():
-        cells = [" / ".join(f"{v:.4g}" for v in m[k]) for k in keys]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    head = ["run"] + [f"{METRIC_LABELS[k][0]} ({METRIC_LABELS[k][1]}) j1 / j2" for k in keys]
+    rows = [[name] + [" / ".join(f"{v:.4g}" for v in m[k]) for k in keys]
+            for name, m in metrics.items()]
+    return head, rows
+
+
+def metrics_markdown(metrics: dict) -> str:
+    """:func:`metrics_table` as a Markdown table (``|`` in a cell escaped, as in "max |error|")."""
+    head, rows = metrics_table(metrics)
+
+    def line(cells):
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    return "\n".join([line(head), "|" + "---|" * len(head)] + [line(r) for r in rows]) + "\n"
+
+
+def metrics_html(metrics: dict) -> str:
+    """:func:`metrics_table` as an HTML table (every cell escaped)."""
+    head, rows = metrics_table(metrics)
+    th = "".join(f"<th>{html.escape(c)}</th>" for c in head)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>\n"
+                   for r in rows)
+    return f"<table>\n<thead><tr>{th}</tr></thead>\n<tbody>\n{body}</tbody>\n</table>"
 
 
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
@@ -100,9 +117,9 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
             figs.append(_save(plotting.plot_sliding_surface(sliding,
                                                             f"{title}: sliding surface"),
                               out / f"{slug}_surface.png"))
-        table = metrics_markdown({label: metrics[name] for label, name in members.items()})
-        md += [f"## {title}\n", table]
-        sections.append((title, figs, table))
+        group_metrics = {label: metrics[name] for label, name in members.items()}
+        md += [f"## {title}\n", metrics_markdown(group_metrics)]
+        sections.append((title, figs, metrics_html(group_metrics)))
         progress(f"report: {title} ({len(figs)} figures)")
     figs = [_save(plotting.plot_membership(), out / "fuzzy_membership.png"),
             _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
@@ -122,30 +139,23 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
     return metrics
 
 
-def _md_table_html(table: str) -> str:
-    rows = [r.strip().strip("|").split("|") for r in table.strip().splitlines() if r.strip()]
-    if len(rows) < 2:
-        return ""
-    head, body = rows[0], rows[2:]
-    th = "".join(f"<th>{html.escape(c.strip())}</th>" for c in head)
-    trs = "".join("<tr>" + "".join(f"<td>{html.escape(c.strip())}</td>" for c in r) + "</tr>"
-                  for r in body)
-    return f"<table><tr>{th}</tr>{trs}</table>"
-
-
 def _write_html(out: Path, sections, gif):
-    parts = ["<!doctype html><meta charset='utf-8'><title>uw_manipulator report</title>",
+    parts = ["<!doctype html>", "<html lang='en'><head><meta charset='utf-8'>",
+             "<title>uw_manipulator report</title>",
              "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
              "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
-             "padding:3px}img{max-width:100%}</style>",
+             "padding:3px}img{max-width:100%}</style></head><body>",
              "<h1>uw_manipulator: Huang &amp; Wang (2023) simulation studies</h1>"]
     if gif:
-        parts.append(f"<h2>The arms</h2><img src='{gif}' alt='arm animation'>")
+        parts.append(f"<h2>The arms</h2><p><img src='{html.escape(gif)}' "
+                     "alt='arm animation'></p>")
     for title, figs, table in sections:
         parts.append(f"<h2>{html.escape(title)}</h2>")
-        parts.append(_md_table_html(table))
-        parts += [f"<p><img src='{f}' alt='{html.escape(f)}'></p>" for f in figs]
-    (out / "index.html").write_text("\n".join(parts))
+        if table:
+            parts.append(table)
+        parts += [f"<p><img src='{html.escape(f)}' alt='{html.escape(f)}'></p>" for f in figs]
+    parts.append("</body></html>")
+    (out / "index.html").write_text("\n".join(parts) + "\n")
 
 
 def load_bags(paths) -> dict:

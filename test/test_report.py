@@ -1,0 +1,102 @@
+"""The report: index.html's tables, metrics.md's tables, the arms GIF."""
+
+import re
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+
+from uw_manipulator.controllers import INTERNAL_NAMES
+from uw_manipulator.metrics import METRIC_LABELS
+from uw_manipulator.simulator import SimResult
+
+FPS = 12                         # make_report's GIF frame rate
+SECONDS = 1.5                    # of each synthetic run
+
+
+def synthetic_run(controller: str, lag: float) -> SimResult:
+    """A run that tracks θd = 3 cos t + 2 sin 2t with a decaying error (no simulation)."""
+    t = np.arange(round(SECONDS / 1e-3)) * 1e-3
+    qd = np.column_stack([3 * np.cos(t) + 2 * np.sin(2 * t)] * 2)
+    dqd = np.column_stack([-3 * np.sin(t) + 4 * np.cos(2 * t)] * 2)
+    err = 0.3 * np.exp(-t / lag)[:, None] * np.array([1.0, -0.5])
+    tau = 20 * np.sin(7 * t)[:, None] * np.array([1.0, 0.4])
+    internals = {n: (i + 1) * err for i, n in enumerate(INTERNAL_NAMES)}
+    return SimResult(t=t, q=qd - err, dq=dqd, qd=qd, dqd=dqd, ddqd=0 * qd, tau=tau,
+                     internals=internals, meta={"controller": controller, "dt": 1e-3})
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    from uw_manipulator.report import make_report
+
+    out = tmp_path_factory.mktemp("report")
+    runs = {"s42_smc_1ms": synthetic_run("smc", 0.2), "s42_fsmc_1ms": synthetic_run("fsmc", 0.1)}
+    metrics = make_report(runs, out, animate=True, progress=lambda s: None)
+    return out, metrics
+
+
+def headings() -> list[str]:
+    """The metrics tables' headings, from the labels (each one column, whatever it holds)."""
+    return ["run"] + [f"{name} ({unit}) j1 / j2" for name, unit in METRIC_LABELS.values()]
+
+
+class Tables(HTMLParser):
+    """Each <table> of a page as [header cells, [row cells]...] (text of th / td)."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables, self.cell = [], None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self.tables.append([])
+        elif tag == "tr":
+            self.tables[-1].append([])
+        elif tag in ("th", "td"):
+            self.cell = ""
+
+    def handle_endtag(self, tag):
+        if tag in ("th", "td"):
+            self.tables[-1][-1].append(self.cell)
+            self.cell = None
+
+    def handle_data(self, data):
+        if self.cell is not None:
+            self.cell += data
+
+
+def test_html_tables_have_one_cell_per_heading(report):
+    out, metrics = report
+    parser = Tables()
+    parser.feed((out / "index.html").read_text())
+    assert len(parser.tables) == 1
+    head, *rows = parser.tables[0]
+    assert head == headings()                     # "max |error|" is one heading, not two
+    assert [r[0] for r in rows] == ["SMC", "FSMC"]
+    for r in rows:
+        assert len(r) == len(head), r
+    rms = rows[1][1 + list(METRIC_LABELS).index("rms_error")]
+    assert rms == " / ".join(f"{v:.4g}" for v in metrics["s42_fsmc_1ms"]["rms_error"])
+
+
+def test_metrics_markdown_escapes_the_bars_in_headings(report):
+    out, _ = report
+    lines = [ln for ln in (out / "metrics.md").read_text().splitlines() if ln.startswith("|")]
+    cells = [re.split(r"(?<!\\)\|", ln)[1:-1] for ln in lines]
+    assert [c.strip().replace("\\|", "|") for c in cells[0]] == headings()
+    assert {len(c) for c in cells} == {len(headings())}
+
+
+def test_arms_gif_shows_both_runs_frame_by_frame(report):
+    from PIL import Image
+
+    out, _ = report
+    with Image.open(out / "arms.gif") as gif:
+        assert gif.n_frames == len(np.arange(0.0, SECONDS - 1e-3, 1 / FPS))
+        assert gif.size == (2 * 320, 320)
+        gif.seek(gif.n_frames - 1)
+        rgb = np.asarray(gif.convert("RGB"))
+    orange = np.all(rgb == (255, 127, 14), axis=2)
+    left, right = orange[:, :320], orange[:, 320:]
+    assert left.sum() > 200 and right.sum() > 200   # an arm in each panel
