@@ -1,6 +1,9 @@
-"""The report: index.html's tables, metrics.md's tables, the arms GIF."""
+"""The report as a person sees it: index.html in a real browser (headless Chromium), its tables
+and images, metrics.md's tables, the arms GIF."""
 
 import re
+import shutil
+import tempfile
 from html.parser import HTMLParser
 
 import numpy as np
@@ -10,6 +13,7 @@ from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.metrics import METRIC_LABELS
 from uw_manipulator.simulator import SimResult
 
+CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 FPS = 12                         # make_report's GIF frame rate
 SECONDS = 1.5                    # of each synthetic run
 
@@ -100,3 +104,51 @@ def test_arms_gif_shows_both_runs_frame_by_frame(report):
     orange = np.all(rgb == (255, 127, 14), axis=2)
     left, right = orange[:, :320], orange[:, 320:]
     assert left.sum() > 200 and right.sum() > 200   # an arm in each panel
+
+
+@pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER),
+                    reason="needs Debian's chromium and chromium-driver (.ci/run installs them)")
+def test_page_in_headless_chromium(report):
+    """Rendered by Chromium: every row has as many cells as its table's heading row, every
+    image loads; a screenshot of the whole page is written beside the report."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    out, _ = report
+    profile = tempfile.mkdtemp(prefix="chromium-profile-")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for arg in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--disable-background-networking", "--disable-component-update",
+                "--disable-sync", "--no-first-run", "--window-size=1280,900",
+                f"--user-data-dir={profile}"):
+        opts.add_argument(arg)
+    # A driver path given: Selenium Manager is not run, nothing is downloaded.
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    try:
+        driver.get((out / "index.html").as_uri())   # returns once the page and images loaded
+        page = driver.execute_script("""
+            const cells = tr => Array.from(tr.cells).map(c => c.innerText.trim());
+            return {
+              tables: Array.from(document.querySelectorAll('table')).map(
+                  t => Array.from(t.rows).map(cells)),
+              images: Array.from(document.images).map(
+                  i => [i.getAttribute('src'), i.complete, i.naturalWidth]),
+              height: document.documentElement.scrollHeight};""")
+        driver.set_window_size(1280, min(page["height"], 16000))
+        assert driver.save_screenshot(str(out / "index.png"))
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+    assert len(page["tables"]) == 1
+    for table in page["tables"]:
+        head, *rows = table
+        assert head == headings()
+        for r in rows:
+            assert len(r) == len(head), r
+    srcs = {src for src, _, _ in page["images"]}
+    assert {"arms.gif", "fuzzy_membership.png", "fuzzy_surface.png"} <= srcs
+    assert all(f.name in srcs for f in out.glob("*.png") if f.name != "index.png")
+    for src, complete, width in page["images"]:
+        assert complete and width > 0, src
+    assert (out / "index.png").stat().st_size > 10_000
