@@ -206,7 +206,9 @@ def _groups(msgs: Messages, layout_of):
         lay = layout_of(msgs.message(left[0]))
         same = left[msgs.size[left] == lay.length]
         rows = msgs.rows(same, lay.length)
-        ok = np.all(rows[:, lay.fixed] == rows[0, lay.fixed], axis=1)
+        mask = np.zeros(lay.length, bool)
+        mask[lay.fixed] = True
+        ok = ~np.any((rows != rows[0]) & mask, axis=1)  # rows[0] is the message walked
         yield same[ok], lay, rows[ok]
         left = left[~np.isin(left, same[ok], assume_unique=True)]
     for k in left:                                    # too many layouts: one by one

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import io
 import struct
 from pathlib import Path
 
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
 from uw_manipulator.bag import BagError
@@ -195,17 +193,20 @@ def _chunk_records(data: bytes, at: int):
     or a compression this reader lacks)."""
     if data[at] != _CHUNK:
         return None
-    stream = ReadDataStream(io.BytesIO(memoryview(data)[at + 9:]))
-    chunk = Chunk.read(stream)
-    if chunk.compression == "zstd":
+    # start and end time, uncompressed size and CRC, then the compression's name
+    uncompressed, _crc, n = struct.unpack_from("<QII", data, at + 25)
+    compression = bytes(data[at + 41:at + 41 + n]).decode()
+    size = struct.unpack_from("<Q", data, at + 41 + n)[0]
+    raw = memoryview(data)[at + 49 + n:at + 49 + n + size]
+    if compression == "zstd":
         import zstandard
 
-        return zstandard.decompress(chunk.data, chunk.uncompressed_size)
-    if chunk.compression == "lz4":
+        return zstandard.decompress(raw, uncompressed)
+    if compression == "lz4":
         import lz4.frame
 
-        return lz4.frame.decompress(chunk.data)
-    return bytes(chunk.data) if chunk.compression == "" else None
+        return lz4.frame.decompress(raw)
+    return bytes(raw) if compression == "" else None
 
 
 def _index_entries(data: bytes, at: int):
