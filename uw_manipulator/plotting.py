@@ -19,6 +19,53 @@ from uw_manipulator.fuzzy import SET_NAMES, FuzzyEngine  # noqa: E402
 
 JOINTS = ("joint 1", "joint 2")
 
+#: Time series of more than 4 × this many samples are drawn through :func:`envelope` (an axes is
+#: about 450 pixels wide; a 0.1 ms run has 100,000 samples).
+BUCKETS = 1000
+
+
+def envelope(t, y, buckets: int = BUCKETS):
+    """The first, lowest, highest and last sample of each of ``buckets`` consecutive runs of
+    samples, in time order (the M4 reduction): drawn as a line with a bucket or two per pixel
+    column, it lights the pixels that all samples light, to within a pixel, at a fraction of
+    the cost (a 0.1 ms run: 100,000 samples → 4,000).
+
+    Returns ``(t, y)`` unchanged when there are fewer than ``4 * buckets`` samples; the last
+    ``len(y) % buckets`` samples are kept as they are.
+    """
+    t, y = np.asarray(t), np.asarray(y)
+    n = len(y)
+    if n < 4 * buckets:
+        return t, y
+    k = n // buckets                                       # samples per bucket; the rest
+    rows = _finite(y[:k * buckets].reshape(buckets, k))    # (< buckets) are kept as they are
+    picks = np.column_stack([np.zeros(buckets, int), np.nanargmin(rows, axis=1),
+                             np.nanargmax(rows, axis=1), np.full(buckets, k - 1)])
+    idx = (np.sort(picks, axis=1) + k * np.arange(buckets)[:, None]).ravel()
+    idx = np.concatenate([idx, np.arange(k * buckets, n)])
+    return t[idx], y[idx]
+
+
+def _finite(a):
+    """``a`` with NaN where it is not finite, and rows that are all NaN set to 0 (so that
+    nanargmin/nanargmax pick something; the first and last sample keep the gaps)."""
+    a = np.where(np.isfinite(a), a, np.nan)
+    a[np.all(np.isnan(a), axis=1)] = 0.0
+    return a
+
+
+def _margins(fig, top: float = 0.7, left: float = 0.95, right: float = 0.15,
+             bottom: float = 0.5, hgap: float = 0.45, wgap: float = 0.95) -> None:
+    """Fixed margins and gaps between axes, in inches, wide enough for the titles, tick labels
+    and axis labels of these figures.  Used instead of ``tight_layout``, which draws the
+    figure once more to measure every text: about 40 % of the time of a figure."""
+    w, h = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    ax_w = (w - left - right - (cols - 1) * wgap) / cols
+    ax_h = (h - top - bottom - (rows - 1) * hgap) / rows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wgap / ax_w, hspace=hgap / ax_h)
+
 
 def _grid(n_rows: int, title: str, height: float = 2.6):
     fig, axes = plt.subplots(n_rows, 2, figsize=(11, height * n_rows), squeeze=False,
@@ -36,15 +83,15 @@ def plot_tracking(results: dict, quantity: str = "position", title: str | None =
         act, des = (r.q, r.qd) if pos else (r.dq, r.dqd)
         for j in range(2):
             ax = axes[row, j]
-            ax.plot(r.t, des[:, j], "k--", lw=1.2, label="desired")
-            ax.plot(r.t, act[:, j], lw=1.0, label="actual")
+            ax.plot(*envelope(r.t, des[:, j]), "k--", lw=1.2, label="desired")
+            ax.plot(*envelope(r.t, act[:, j]), lw=1.0, label="actual")
             ax.set_title(f"{label}: {JOINTS[j]}", fontsize=9)
             ax.set_ylabel("θ (rad)" if pos else "θ̇ (rad/s)")
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.tight_layout()
+    _margins(fig)
     return fig, axes
 
 
@@ -54,7 +101,7 @@ def plot_errors(results: dict, title: str = "Tracking error", ylim=None):
     fig.suptitle(title)
     for label, r in results.items():
         for j in range(2):
-            axes[0, j].plot(r.t, r.error[:, j], lw=0.9, label=label)
+            axes[0, j].plot(*envelope(r.t, r.error[:, j]), lw=0.9, label=label)
     for j in range(2):
         ax = axes[0, j]
         ax.set_title(JOINTS[j], fontsize=9)
@@ -64,7 +111,7 @@ def plot_errors(results: dict, title: str = "Tracking error", ylim=None):
         if ylim:
             ax.set_ylim(*ylim)
     axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
+    _margins(fig)
     return fig, axes
 
 
@@ -74,13 +121,13 @@ def plot_torques(results: dict, title: str = "Joint torque inputs"):
     for row, (label, r) in enumerate(results.items()):
         for j in range(2):
             ax = axes[row, j]
-            ax.plot(r.t, r.tau[:, j], lw=0.6)
+            ax.plot(*envelope(r.t, r.tau[:, j]), lw=0.6)
             ax.set_title(f"{label}: {JOINTS[j]}", fontsize=9)
             ax.set_ylabel("τ (N·m)")
             ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.tight_layout()
+    _margins(fig)
     return fig, axes
 
 
@@ -91,7 +138,7 @@ def plot_sliding_surface(results: dict, title: str = "Sliding surface s"):
     fig.suptitle(title)
     for label, r in runs.items():
         for j in range(2):
-            axes[0, j].plot(r.t, r.internals["s"][:, j], lw=0.8, label=label)
+            axes[0, j].plot(*envelope(r.t, r.internals["s"][:, j]), lw=0.8, label=label)
     for j in range(2):
         axes[0, j].set_title(JOINTS[j], fontsize=9)
         axes[0, j].set_xlabel("t (s)")
@@ -100,7 +147,7 @@ def plot_sliding_surface(results: dict, title: str = "Sliding surface s"):
         axes[0, j].grid(alpha=0.3)
     if runs:
         axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
+    _margins(fig)
     return fig, axes
 
 
@@ -116,7 +163,7 @@ def plot_membership(engine: FuzzyEngine | None = None):
         ax.set_ylabel("membership")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8, ncol=5, loc="upper center", bbox_to_anchor=(1.7, 1.25))
-    fig.tight_layout()
+    _margins(fig, top=0.55, left=0.8, wgap=0.8)
     return fig, axes
 
 
