@@ -30,14 +30,33 @@ def synthetic_run(controller: str, lag: float) -> SimResult:
                      internals=internals, meta={"controller": controller, "dt": 1e-3})
 
 
+def synthetic_runs() -> dict:
+    return {"s42_smc_1ms": synthetic_run("smc", 0.2), "s42_fsmc_1ms": synthetic_run("fsmc", 0.1)}
+
+
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
+    """The report of two runs, its figures drawn by two worker processes."""
     from uw_manipulator.report import make_report
 
     out = tmp_path_factory.mktemp("report")
-    runs = {"s42_smc_1ms": synthetic_run("smc", 0.2), "s42_fsmc_1ms": synthetic_run("fsmc", 0.1)}
-    metrics = make_report(runs, out, animate=True, progress=lambda s: None)
+    metrics = make_report(synthetic_runs(), out, animate=True, progress=lambda s: None, jobs=2)
     return out, metrics
+
+
+def test_figures_drawn_here_equal_those_of_the_workers(report, tmp_path):
+    from uw_manipulator.report import make_report
+
+    lines = []
+    make_report(synthetic_runs(), tmp_path, animate=False, progress=lines.append, jobs=1)
+    assert lines[-1].endswith("(one process)")
+    out, _ = report
+    files = sorted(f.name for f in tmp_path.iterdir() if f.name != "index.html")
+    assert files == sorted(f.name for f in out.iterdir()     # no GIF here, no screenshot
+                           if f.name not in ("arms.gif", "index.png", "index.html"))
+    assert len(files) == 9
+    for name in files:
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name
 
 
 def headings() -> list[str]:

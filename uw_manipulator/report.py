@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import html
 import json
+import multiprocessing
+import os
+import signal
+import time
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -78,8 +82,59 @@ def metrics_html(metrics: dict) -> str:
     return f"<table>\n<thead><tr>{th}</tr></thead>\n<tbody>\n{body}</tbody>\n</table>"
 
 
+#: Title of the section of the fuzzy system's figures.
+FUZZY = "Fuzzy system (Table 1 rules, Gaussian sets)"
+
+
+def _group_figures(title: str, res: dict, out: Path) -> list[str]:
+    """The figures of one group of runs ``{label: SimResult}``, written to ``out``; their
+    file names."""
+    slug = _slug(title)
+    figs = [_save(plotting.plot_tracking(res, "position", f"{title}: joint angles"),
+                  out / f"{slug}_angles.png"),
+            _save(plotting.plot_tracking(res, "velocity", f"{title}: joint velocities"),
+                  out / f"{slug}_velocities.png"),
+            _save(plotting.plot_errors(res, f"{title}: tracking error"),
+                  out / f"{slug}_errors.png"),
+            _save(plotting.plot_torques(res, f"{title}: torque inputs"),
+                  out / f"{slug}_torques.png")]
+    sliding = {k: r for k, r in res.items()
+               if "s" in r.internals and r.meta.get("controller") != "ctpd"}
+    if sliding:
+        figs.append(_save(plotting.plot_sliding_surface(sliding, f"{title}: sliding surface"),
+                          out / f"{slug}_surface.png"))
+    return figs
+
+
+def _fuzzy_figures(out: Path) -> list[str]:
+    """Membership functions and control surface of the fuzzy system, written to ``out``."""
+    return [_save(plotting.plot_membership(), out / "fuzzy_membership.png"),
+            _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
+
+
+def _timed(fn, *args):
+    """``(fn(*args), wall seconds)``."""
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0
+
+
+def _worker_signals() -> None:
+    """A figure worker leaves Ctrl-C to its parent and ends on SIGTERM (the parent's
+    ``terminate``) without the parent's handler."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _pool(jobs: int):
+    """``jobs`` worker processes for the figures (forked: they start with everything
+    imported), or ``None`` for one job or where fork is missing."""
+    if jobs < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    return multiprocessing.get_context("fork").Pool(jobs, initializer=_worker_signals)
+
+
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
-                progress=print) -> dict:
+                progress=print, jobs: int | None = None) -> dict:
     """Write PNG figures, ``metrics.md``, ``metrics.json`` and ``index.html`` into ``out``.
 
     Parameters
@@ -92,50 +147,58 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         Also write ``arms.gif`` of the SMC and FSMC runs (or the first two runs).
     arm : tuple
         Link lengths (m) for the animation.
+    progress : callable
+        Called with one line per part, with its wall time.
+    jobs : int, optional
+        Processes drawing the figures, one group of runs each at a time, while this one draws
+        the GIF (default: the CPUs this process may use, at most 2); 1 draws all here.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     groups = group_runs(runs)
     metrics = {name: summarize(r) for name, r in runs.items()}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    progress(f"report: metrics of {len(runs)} runs ({time.perf_counter() - t0:.1f} s)")
     md = ["# Metrics\n"]
-    sections = []
+    tables = {}
     for title, members in groups.items():
-        res = {label: runs[name] for label, name in members.items()}
-        slug = _slug(title)
-        figs = [_save(plotting.plot_tracking(res, "position", f"{title}: joint angles"),
-                      out / f"{slug}_angles.png"),
-                _save(plotting.plot_tracking(res, "velocity", f"{title}: joint velocities"),
-                      out / f"{slug}_velocities.png"),
-                _save(plotting.plot_errors(res, f"{title}: tracking error"),
-                      out / f"{slug}_errors.png"),
-                _save(plotting.plot_torques(res, f"{title}: torque inputs"),
-                      out / f"{slug}_torques.png")]
-        sliding = {k: r for k, r in res.items()
-                   if "s" in r.internals and r.meta.get("controller") != "ctpd"}
-        if sliding:
-            figs.append(_save(plotting.plot_sliding_surface(sliding,
-                                                            f"{title}: sliding surface"),
-                              out / f"{slug}_surface.png"))
         group_metrics = {label: metrics[name] for label, name in members.items()}
         md += [f"## {title}\n", metrics_markdown(group_metrics)]
-        sections.append((title, figs, metrics_html(group_metrics)))
-        progress(f"report: {title} ({len(figs)} figures)")
-    figs = [_save(plotting.plot_membership(), out / "fuzzy_membership.png"),
-            _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
-    sections.append(("Fuzzy system (Table 1 rules, Gaussian sets)", figs, ""))
+        tables[title] = metrics_html(group_metrics)
     (out / "metrics.md").write_text("\n".join(md))
-    gif = None
-    if animate:
-        first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
-        pick = {k: runs[first[k]] for k in ("SMC", "FSMC") if k in first}
-        if len(pick) < 2:
-            pick = dict(list(runs.items())[:2])
-        if pick:
-            gif = "arms.gif"
-            n = plotting.animate_arms(pick, arm[0], arm[1], out / gif, fps=12)
-            progress(f"report: animation {gif} ({n} frames)")
-    _write_html(out, sections, gif)
+
+    tasks = {title: (_group_figures, title, {label: runs[name] for label, name
+                                             in members.items()}, out)
+             for title, members in groups.items()}
+    tasks[FUZZY] = (_fuzzy_figures, out)
+    t1 = time.perf_counter()
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    pool = _pool(min(len(tasks), jobs or min(2, cpus or 1)))
+    try:
+        pending = {title: pool.apply_async(_timed, task) for title, task in tasks.items()} \
+            if pool else {}
+        gif = None
+        if animate:
+            first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
+            pick = {k: runs[first[k]] for k in ("SMC", "FSMC") if k in first}
+            if len(pick) < 2:
+                pick = dict(list(runs.items())[:2])
+            if pick:
+                gif = "arms.gif"
+                n, secs = _timed(plotting.animate_arms, pick, arm[0], arm[1], out / gif, 12)
+                progress(f"report: animation {gif} ({n} frames, {secs:.1f} s)")
+        figs = {}
+        for title, task in tasks.items():
+            figs[title], secs = pending[title].get() if pool else _timed(*task)
+            progress(f"report: {title} ({len(figs[title])} figures, {secs:.1f} s)")
+    finally:
+        if pool:
+            pool.terminate()      # done, or at once on an error or Ctrl-C
+            pool.join()
+    progress(f"report: figures and animation in {time.perf_counter() - t1:.1f} s "
+             f"({'worker processes' if pool else 'one process'})")
+    _write_html(out, [(t, figs[t], tables.get(t, "")) for t in tasks], gif)
     return metrics
 
 
@@ -158,12 +221,14 @@ def _write_html(out: Path, sections, gif):
     (out / "index.html").write_text("\n".join(parts) + "\n")
 
 
-def load_bags(paths) -> dict:
+def load_bags(paths, progress=print) -> dict:
     """``{bag name: SimResult}`` for bag directories (names made unique)."""
+    t0 = time.perf_counter()
     runs = {}
     for p in paths:
         name = Path(p).name
         while name in runs:
             name += "'"
         runs[name] = read_run(p)
+    progress(f"report: read {len(runs)} bags ({time.perf_counter() - t0:.1f} s)")
     return runs
