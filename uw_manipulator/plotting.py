@@ -85,7 +85,7 @@ def plot_tracking(results: dict, quantity: str = "position", title: str | None =
             ax = axes[row, j]
             ax.plot(*envelope(r.t, des[:, j]), "k--", lw=1.2, label="desired")
             ax.plot(*envelope(r.t, act[:, j]), lw=1.0, label="actual")
-            ax.set_title(f"{label}: {JOINTS[j]}", fontsize=9)
+            ax.set_title(f"{label}: {JOINTS[j]}", fontsize=9, y=1.0)
             ax.set_ylabel("θ (rad)" if pos else "θ̇ (rad/s)")
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
@@ -104,7 +104,7 @@ def plot_errors(results: dict, title: str = "Tracking error", ylim=None):
             axes[0, j].plot(*envelope(r.t, r.error[:, j]), lw=0.9, label=label)
     for j in range(2):
         ax = axes[0, j]
-        ax.set_title(JOINTS[j], fontsize=9)
+        ax.set_title(JOINTS[j], fontsize=9, y=1.0)
         ax.set_xlabel("t (s)")
         ax.set_ylabel("e (rad)")
         ax.grid(alpha=0.3)
@@ -122,7 +122,7 @@ def plot_torques(results: dict, title: str = "Joint torque inputs"):
         for j in range(2):
             ax = axes[row, j]
             ax.plot(*envelope(r.t, r.tau[:, j]), lw=0.6)
-            ax.set_title(f"{label}: {JOINTS[j]}", fontsize=9)
+            ax.set_title(f"{label}: {JOINTS[j]}", fontsize=9, y=1.0)
             ax.set_ylabel("τ (N·m)")
             ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -140,7 +140,7 @@ def plot_sliding_surface(results: dict, title: str = "Sliding surface s"):
         for j in range(2):
             axes[0, j].plot(*envelope(r.t, r.internals["s"][:, j]), lw=0.8, label=label)
     for j in range(2):
-        axes[0, j].set_title(JOINTS[j], fontsize=9)
+        axes[0, j].set_title(JOINTS[j], fontsize=9, y=1.0)
         axes[0, j].set_xlabel("t (s)")
         axes[0, j].set_ylabel("s")
         axes[0, j].set_yscale("symlog", linthresh=1.0)
