@@ -36,27 +36,12 @@ def synthetic_runs() -> dict:
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
-    """The report of two runs, its figures drawn by two worker processes."""
+    """The report of two runs."""
     from uw_manipulator.report import make_report
 
     out = tmp_path_factory.mktemp("report")
-    metrics = make_report(synthetic_runs(), out, animate=True, progress=lambda s: None, jobs=2)
+    metrics = make_report(synthetic_runs(), out, animate=True, progress=lambda s: None)
     return out, metrics
-
-
-def test_figures_drawn_here_equal_those_of_the_workers(report, tmp_path):
-    from uw_manipulator.report import make_report
-
-    lines = []
-    make_report(synthetic_runs(), tmp_path, animate=False, progress=lines.append, jobs=1)
-    assert lines[-1].endswith("(one process)")
-    out, _ = report
-    files = sorted(f.name for f in tmp_path.iterdir() if f.name != "index.html")
-    assert files == sorted(f.name for f in out.iterdir()     # no GIF here, no screenshot
-                           if f.name not in ("arms.gif", "index.png", "index.html"))
-    assert len(files) == 9
-    for name in files:
-        assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name
 
 
 def headings() -> list[str]:

@@ -8,9 +8,6 @@ from __future__ import annotations
 
 import html
 import json
-import multiprocessing
-import os
-import signal
 import time
 from pathlib import Path
 
@@ -118,23 +115,8 @@ def _timed(fn, *args):
     return fn(*args), time.perf_counter() - t0
 
 
-def _worker_signals() -> None:
-    """A figure worker leaves Ctrl-C to its parent and ends on SIGTERM (the parent's
-    ``terminate``) without the parent's handler."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-def _pool(jobs: int):
-    """``jobs`` worker processes for the figures (forked: they start with everything
-    imported), or ``None`` for one job or where fork is missing."""
-    if jobs < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return None
-    return multiprocessing.get_context("fork").Pool(jobs, initializer=_worker_signals)
-
-
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
-                progress=print, jobs: int | None = None) -> dict:
+                progress=print) -> dict:
     """Write PNG figures, ``metrics.md``, ``metrics.json`` and ``index.html`` into ``out``.
 
     Parameters
@@ -149,9 +131,6 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         Link lengths (m) for the animation.
     progress : callable
         Called with one line per part, with its wall time.
-    jobs : int, optional
-        Processes drawing the figures, one group of runs each at a time, while this one draws
-        the GIF (default: the CPUs this process may use, at most 2); 1 draws all here.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,37 +147,24 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         tables[title] = metrics_html(group_metrics)
     (out / "metrics.md").write_text("\n".join(md))
 
-    tasks = {title: (_group_figures, title, {label: runs[name] for label, name
-                                             in members.items()}, out)
-             for title, members in groups.items()}
-    tasks[FUZZY] = (_fuzzy_figures, out)
-    t1 = time.perf_counter()
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    pool = _pool(min(len(tasks), jobs or min(2, cpus or 1)))
-    try:
-        pending = {title: pool.apply_async(_timed, task) for title, task in tasks.items()} \
-            if pool else {}
-        gif = None
-        if animate:
-            first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
-            pick = {k: runs[first[k]] for k in ("SMC", "FSMC") if k in first}
-            if len(pick) < 2:
-                pick = dict(list(runs.items())[:2])
-            if pick:
-                gif = "arms.gif"
-                n, secs = _timed(plotting.animate_arms, pick, arm[0], arm[1], out / gif, 12)
-                progress(f"report: animation {gif} ({n} frames, {secs:.1f} s)")
-        figs = {}
-        for title, task in tasks.items():
-            figs[title], secs = pending[title].get() if pool else _timed(*task)
-            progress(f"report: {title} ({len(figs[title])} figures, {secs:.1f} s)")
-    finally:
-        if pool:
-            pool.terminate()      # done, or at once on an error or Ctrl-C
-            pool.join()
-    progress(f"report: figures and animation in {time.perf_counter() - t1:.1f} s "
-             f"({'worker processes' if pool else 'one process'})")
-    _write_html(out, [(t, figs[t], tables.get(t, "")) for t in tasks], gif)
+    figs = {}
+    for title, members in groups.items():
+        res = {label: runs[name] for label, name in members.items()}
+        figs[title], secs = _timed(_group_figures, title, res, out)
+        progress(f"report: {title} ({len(figs[title])} figures, {secs:.1f} s)")
+    figs[FUZZY], secs = _timed(_fuzzy_figures, out)
+    progress(f"report: fuzzy system ({len(figs[FUZZY])} figures, {secs:.1f} s)")
+    gif = None
+    if animate:
+        first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
+        pick = {k: runs[first[k]] for k in ("SMC", "FSMC") if k in first}
+        if len(pick) < 2:
+            pick = dict(list(runs.items())[:2])
+        if pick:
+            gif = "arms.gif"
+            n, secs = _timed(plotting.animate_arms, pick, arm[0], arm[1], out / gif, 12)
+            progress(f"report: animation {gif} ({n} frames, {secs:.1f} s)")
+    _write_html(out, [(t, f, tables.get(t, "")) for t, f in figs.items()], gif)
     return metrics
 
 
