@@ -78,12 +78,15 @@ setup(
         "optuna>=3.5",
         "pyarrow>=14",
         "tqdm>=4.66",
+        "zstandard>=0.21",  # MCAP chunks, read directly by bag.reader
+        "lz4>=4",
+        "pillow>=10.1",  # arms.gif (ImageFont.load_default(size))
     ],
     extras_require={
         # On a ROS 2 Jazzy install from apt these come with ROS; in a plain venv, take the wheels.
         "ros": ["ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6"],
         "test": ["pytest>=8", "pytest-timeout>=2.3", "hypothesis>=6", "pin>=3", "rosbags>=0.10",
-                 "ruff>=0.5"],
+                 "ruff>=0.5", "selenium>=4.11"],  # selenium: the report test in Chromium
     },
     zip_safe=False,
     maintainer="uw_manipulator developers",

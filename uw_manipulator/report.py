@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import html
 import json
+import time
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -49,16 +50,69 @@ def _slug(title: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in title.lower()).strip("_")[:40]
 
 
-def metrics_markdown(metrics: dict) -> str:
-    """One table: a row per run, a column per metric and joint."""
+def metrics_table(metrics: dict) -> tuple[list[str], list[list[str]]]:
+    """``{run: summarize(...)}`` as a header (run, then a column per metric with both joints)
+    and one row of cells per run (plain text, values ``j1 / j2`` to 4 significant digits)."""
     keys = list(METRIC_LABELS)
-    head = "| run | " + " | ".join(f"{METRIC_LABELS[k][0]} ({METRIC_LABELS[k][1]}) j1 / j2"
-                                   for k in keys) + " |"
-    lines = [head, "|" + "---|" * (len(keys) + 1)]
-    for name, m in metrics.items():
-        cells = [" / ".join(f"{v:.4g}" for v in m[k]) for k in keys]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    head = ["run"] + [f"{METRIC_LABELS[k][0]} ({METRIC_LABELS[k][1]}) j1 / j2" for k in keys]
+    rows = [[name] + [" / ".join(f"{v:.4g}" for v in m[k]) for k in keys]
+            for name, m in metrics.items()]
+    return head, rows
+
+
+def metrics_markdown(metrics: dict) -> str:
+    """:func:`metrics_table` as a Markdown table (``|`` in a cell escaped, as in "max |error|")."""
+    head, rows = metrics_table(metrics)
+
+    def line(cells):
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    return "\n".join([line(head), "|" + "---|" * len(head)] + [line(r) for r in rows]) + "\n"
+
+
+def metrics_html(metrics: dict) -> str:
+    """:func:`metrics_table` as an HTML table (every cell escaped)."""
+    head, rows = metrics_table(metrics)
+    th = "".join(f"<th>{html.escape(c)}</th>" for c in head)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>\n"
+                   for r in rows)
+    return f"<table>\n<thead><tr>{th}</tr></thead>\n<tbody>\n{body}</tbody>\n</table>"
+
+
+#: Title of the section of the fuzzy system's figures.
+FUZZY = "Fuzzy system (Table 1 rules, Gaussian sets)"
+
+
+def _group_figures(title: str, res: dict, out: Path) -> list[str]:
+    """The figures of one group of runs ``{label: SimResult}``, written to ``out``; their
+    file names."""
+    slug = _slug(title)
+    figs = [_save(plotting.plot_tracking(res, "position", f"{title}: joint angles"),
+                  out / f"{slug}_angles.png"),
+            _save(plotting.plot_tracking(res, "velocity", f"{title}: joint velocities"),
+                  out / f"{slug}_velocities.png"),
+            _save(plotting.plot_errors(res, f"{title}: tracking error"),
+                  out / f"{slug}_errors.png"),
+            _save(plotting.plot_torques(res, f"{title}: torque inputs"),
+                  out / f"{slug}_torques.png")]
+    sliding = {k: r for k, r in res.items()
+               if "s" in r.internals and r.meta.get("controller") != "ctpd"}
+    if sliding:
+        figs.append(_save(plotting.plot_sliding_surface(sliding, f"{title}: sliding surface"),
+                          out / f"{slug}_surface.png"))
+    return figs
+
+
+def _fuzzy_figures(out: Path) -> list[str]:
+    """Membership functions and control surface of the fuzzy system, written to ``out``."""
+    return [_save(plotting.plot_membership(), out / "fuzzy_membership.png"),
+            _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
+
+
+def _timed(fn, *args):
+    """``(fn(*args), wall seconds)``."""
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0
 
 
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
@@ -75,39 +129,31 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         Also write ``arms.gif`` of the SMC and FSMC runs (or the first two runs).
     arm : tuple
         Link lengths (m) for the animation.
+    progress : callable
+        Called with one line per part, with its wall time.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     groups = group_runs(runs)
     metrics = {name: summarize(r) for name, r in runs.items()}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    progress(f"report: metrics of {len(runs)} runs ({time.perf_counter() - t0:.1f} s)")
     md = ["# Metrics\n"]
-    sections = []
+    tables = {}
+    for title, members in groups.items():
+        group_metrics = {label: metrics[name] for label, name in members.items()}
+        md += [f"## {title}\n", metrics_markdown(group_metrics)]
+        tables[title] = metrics_html(group_metrics)
+    (out / "metrics.md").write_text("\n".join(md))
+
+    figs = {}
     for title, members in groups.items():
         res = {label: runs[name] for label, name in members.items()}
-        slug = _slug(title)
-        figs = [_save(plotting.plot_tracking(res, "position", f"{title}: joint angles"),
-                      out / f"{slug}_angles.png"),
-                _save(plotting.plot_tracking(res, "velocity", f"{title}: joint velocities"),
-                      out / f"{slug}_velocities.png"),
-                _save(plotting.plot_errors(res, f"{title}: tracking error"),
-                      out / f"{slug}_errors.png"),
-                _save(plotting.plot_torques(res, f"{title}: torque inputs"),
-                      out / f"{slug}_torques.png")]
-        sliding = {k: r for k, r in res.items()
-                   if "s" in r.internals and r.meta.get("controller") != "ctpd"}
-        if sliding:
-            figs.append(_save(plotting.plot_sliding_surface(sliding,
-                                                            f"{title}: sliding surface"),
-                              out / f"{slug}_surface.png"))
-        table = metrics_markdown({label: metrics[name] for label, name in members.items()})
-        md += [f"## {title}\n", table]
-        sections.append((title, figs, table))
-        progress(f"report: {title} ({len(figs)} figures)")
-    figs = [_save(plotting.plot_membership(), out / "fuzzy_membership.png"),
-            _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
-    sections.append(("Fuzzy system (Table 1 rules, Gaussian sets)", figs, ""))
-    (out / "metrics.md").write_text("\n".join(md))
+        figs[title], secs = _timed(_group_figures, title, res, out)
+        progress(f"report: {title} ({len(figs[title])} figures, {secs:.1f} s)")
+    figs[FUZZY], secs = _timed(_fuzzy_figures, out)
+    progress(f"report: fuzzy system ({len(figs[FUZZY])} figures, {secs:.1f} s)")
     gif = None
     if animate:
         first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
@@ -116,45 +162,39 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
             pick = dict(list(runs.items())[:2])
         if pick:
             gif = "arms.gif"
-            fig, _ = plotting.animate_arms(pick, arm[0], arm[1], out / gif, fps=12)
-            plt.close(fig)
-            progress("report: animation arms.gif")
-    _write_html(out, sections, gif)
+            n, secs = _timed(plotting.animate_arms, pick, arm[0], arm[1], out / gif, 12)
+            progress(f"report: animation {gif} ({n} frames, {secs:.1f} s)")
+    _write_html(out, [(t, f, tables.get(t, "")) for t, f in figs.items()], gif)
     return metrics
 
 
-def _md_table_html(table: str) -> str:
-    rows = [r.strip().strip("|").split("|") for r in table.strip().splitlines() if r.strip()]
-    if len(rows) < 2:
-        return ""
-    head, body = rows[0], rows[2:]
-    th = "".join(f"<th>{html.escape(c.strip())}</th>" for c in head)
-    trs = "".join("<tr>" + "".join(f"<td>{html.escape(c.strip())}</td>" for c in r) + "</tr>"
-                  for r in body)
-    return f"<table><tr>{th}</tr>{trs}</table>"
-
-
 def _write_html(out: Path, sections, gif):
-    parts = ["<!doctype html><meta charset='utf-8'><title>uw_manipulator report</title>",
+    parts = ["<!doctype html>", "<html lang='en'><head><meta charset='utf-8'>",
+             "<title>uw_manipulator report</title>",
              "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
              "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
-             "padding:3px}img{max-width:100%}</style>",
+             "padding:3px}img{max-width:100%}</style></head><body>",
              "<h1>uw_manipulator: Huang &amp; Wang (2023) simulation studies</h1>"]
     if gif:
-        parts.append(f"<h2>The arms</h2><img src='{gif}' alt='arm animation'>")
+        parts.append(f"<h2>The arms</h2><p><img src='{html.escape(gif)}' "
+                     "alt='arm animation'></p>")
     for title, figs, table in sections:
         parts.append(f"<h2>{html.escape(title)}</h2>")
-        parts.append(_md_table_html(table))
-        parts += [f"<p><img src='{f}' alt='{html.escape(f)}'></p>" for f in figs]
-    (out / "index.html").write_text("\n".join(parts))
+        if table:
+            parts.append(table)
+        parts += [f"<p><img src='{html.escape(f)}' alt='{html.escape(f)}'></p>" for f in figs]
+    parts.append("</body></html>")
+    (out / "index.html").write_text("\n".join(parts) + "\n")
 
 
-def load_bags(paths) -> dict:
+def load_bags(paths, progress=print) -> dict:
     """``{bag name: SimResult}`` for bag directories (names made unique)."""
+    t0 = time.perf_counter()
     runs = {}
     for p in paths:
         name = Path(p).name
         while name in runs:
             name += "'"
         runs[name] = read_run(p)
+    progress(f"report: read {len(runs)} bags ({time.perf_counter() - t0:.1f} s)")
     return runs
