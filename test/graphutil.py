@@ -185,6 +185,14 @@ class RosProbe:
             self.executor.spin_once(timeout_sec=0.02)
         return True
 
+    def drain(self) -> None:
+        """Take whatever has reached our subscriptions (their publishers may be gone)."""
+        while True:
+            before = sum(len(v) for v in self.received.values())
+            self.executor.spin_once(timeout_sec=0.05)
+            if sum(len(v) for v in self.received.values()) == before:
+                return
+
     def wait_for_messages(self, topic: str, msg_type, count: int = 1,
                           timeout: float = 60.0, latched: bool = False) -> list:
         """Subscribe (once) to ``topic`` and wait until ``count`` messages have arrived."""

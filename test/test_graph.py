@@ -353,7 +353,7 @@ def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
         rclpy.try_shutdown()
 
 
-def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph):
+def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_path):
     """Restart only the plant while trajectory and controller run on: they see sim time jump
     back, reset (controller memory, pairing buffers, the trajectory's sent stamps), and the
     second run equals the offline simulation to the bit."""
@@ -364,27 +364,35 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph):
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
     probe.subscribe("/effort_controller/commands", Float64MultiArray)
-    first = graph.node("plant", "--params-file", PAPER, "-p", "duration:=0.0")
+    # `-p` loses against paper.yaml's plant section: per-run settings go in an overlay file.
+    first = graph.node("plant", "--params-file", PAPER, "--params-file",
+                       str(graphspec.write_overlay(tmp_path / "p1.yaml",
+                                                   {"plant": {"duration": 0.0}})))
     probe.wait_for_messages("/joint_states", JointState, 150)
     first.signal(signal.SIGINT)                 # stopped, not finished: the others stay
     assert first.wait(60) == 0, first.text()
-    n_before = len(probe.received["/joint_states"])
-    cmds_before = len(probe.received["/effort_controller/commands"])
-    second = graph.node("plant", "--params-file", PAPER, "-p", "duration:=0.2",
-                        "-p", "startup_subscribers:=2")
+    second = graph.node("plant", "--params-file", PAPER, "--params-file",
+                        str(graphspec.write_overlay(tmp_path / "p2.yaml", {"plant": {
+                            "duration": 0.2, "startup_subscribers": 2}})))
     for name, p in (("plant", second), ("trajectory", traj), ("fsmc_controller", ctrl)):
         assert p.wait(120) == 0, f"{name}: {p.text()}"
     assert "a new run, controller reset" in ctrl.text()
     assert "a new run, starting over" in traj.text()
-    states = probe.received["/joint_states"][n_before:]
-    probe.spin_until(lambda: len(probe.received["/effort_controller/commands"])
-                     >= cmds_before + 200, 10)
-    cmds = probe.received["/effort_controller/commands"][cmds_before:]
+    # Everything both runs sent is in our queues: take it all, then cut at the time jump.
+    got = probe.received
+    probe.drain()          # every publisher waited for our acknowledgements before it left
+    stamps = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec
+              for s in got["/joint_states"]]
+    jump = max(k for k in range(len(stamps)) if stamps[k] == 0)
+    assert jump > 0, "the first run's states are missing"
+    states = got["/joint_states"][jump:]
     want = offline("fsmc", [PAPER], 0.2)
-    assert len(states) == 200 and states[0].header.stamp.sec == 0
+    assert len(states) == 200
     np.testing.assert_array_equal([s.position for s in states], want.q)
     np.testing.assert_array_equal([s.velocity for s in states], want.dq)
-    np.testing.assert_array_equal([c.data for c in cmds[-200:]], want.tau)
+    # One command per state of each run: the second run's are the last 200.
+    np.testing.assert_array_equal([c.data for c in got["/effort_controller/commands"][-200:]],
+                                  want.tau)
 
 
 def test_the_plant_names_a_missing_reference_when_no_command_comes(graph):

@@ -23,9 +23,32 @@ def cache_dir() -> Path:
 
 def configure() -> Path:
     """Point numba's kernel cache at :func:`cache_dir`; call before any ``@njit(cache=True)``
-    decorator runs (the locator is chosen at decoration time)."""
+    decorator runs (the locator is chosen at decoration time).  Also loads numba's array
+    lowering without SciPy's linear algebra (:func:`_load_lowering_without_scipy`)."""
     import numba.core.config
 
     path = cache_dir()
     numba.core.config.CACHE_DIR = str(path)
+    _load_lowering_without_scipy()
     return path
+
+
+def _load_lowering_without_scipy() -> None:
+    """Import ``numba.np.arraymath`` with ``scipy.linalg`` held back.
+
+    Loading the first kernel (from the cache or not) makes numba import its array lowering,
+    whose ``_check_blas`` imports all of ``scipy.linalg`` (a third of a second of CPU, in every
+    node process) only to learn whether BLAS-backed functions (``np.dot``, ``np.linalg``) may be
+    compiled.  The kernels use none of them.  Where ``scipy.linalg`` is imported already, or
+    imported later by anyone, nothing changes for it.
+    """
+    import sys
+
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    sys.modules["scipy.linalg"] = None       # `import scipy.linalg...` raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]

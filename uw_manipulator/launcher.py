@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from uw_manipulator import graphspec
+from uw_manipulator import graphspec, names
 
 #: How long the other nodes of a finished run get to exit by themselves (s): they leave once
 #: their last messages are acknowledged, the recorder once it has written them.
@@ -156,11 +156,28 @@ class Graph:
         return True
 
     def stop(self, timeout: float = STOP_TIMEOUT_S) -> dict[str, int]:
-        """SIGINT to the group, then SIGKILL to what is left after ``timeout`` (or at once on a
-        second Ctrl-C); exit codes."""
-        self.signal(signal.SIGINT)
+        """SIGINT to one node at a time, in :data:`uw_manipulator.names.STOP_ORDER` (plant
+        first, recorder last, so it keeps receiving while the others wait for its
+        acknowledgements), each once the one before has exited; SIGKILL to what is left after
+        ``timeout`` in all, or at once on a second Ctrl-C; exit codes.
+
+        One at a time because a node stopped while a peer's departure is being processed can
+        spin in ``destroy_node`` (eProsima/Fast-DDS#6513, see
+        :func:`uw_manipulator.nodes._spin.wait_until_gone`)."""
+        end = time.monotonic() + timeout
+        order = sorted(self.procs, key=lambda p: (names.stop_rank(p.name) is None,
+                                                  names.stop_rank(p.name) or 0))
         try:
-            self.wait(timeout)
+            for p in order:
+                if p.poll() is not None:
+                    continue
+                try:
+                    p.popen.send_signal(signal.SIGINT)
+                    p.popen.wait(max(0.1, end - time.monotonic()))
+                except ProcessLookupError:
+                    continue
+                except subprocess.TimeoutExpired:
+                    break
         except KeyboardInterrupt:
             pass  # asked again: stop waiting, kill below
         if self.running():

@@ -40,6 +40,17 @@ ROLES = {
 
 JOINT_NAMES = ("joint1", "joint2")
 
+#: The order in which the nodes of a graph leave it: a node deletes its DDS participant only once
+#: the nodes before it have gone (see ``SchemaNode.wait_for_predecessors``).
+STOP_ORDER = (PLANT, TRAJECTORY, *CONTROLLERS.values(), PLAYER, RECORDER)
+
+
+def stop_rank(node: str) -> int | None:
+    """Place of ``node`` in :data:`STOP_ORDER` (controllers share one), None for other nodes."""
+    if node in CONTROLLERS.values():
+        return STOP_ORDER.index(next(iter(CONTROLLERS.values())))
+    return STOP_ORDER.index(node) if node in STOP_ORDER else None
+
 # -- topics -----------------------------------------------------------------------------------
 CLOCK = "/clock"
 JOINT_STATES = "joint_states"

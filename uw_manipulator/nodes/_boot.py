@@ -2,14 +2,59 @@
 
 ``python -m uw_manipulator.nodes._boot EXE [--ros-args ...]`` runs node ``EXE``.  A node takes
 SIGINT/SIGTERM over itself once it runs (:class:`~uw_manipulator.nodes._spin.SignalStop`);
-before that it spends a second or two importing numba, scipy and rclpy, and a stop signal then
-would kill it.  This module, which imports only the standard library, makes such a signal a
-clean exit 0 as well.
+before that it spends a second importing numba and rclpy, and a stop signal then would kill it.
+This module, which imports only the standard library, makes such a signal a clean exit 0 as well.
+
+Two process-wide settings are made here, before rclpy starts Fast DDS:
+
+* Reliable writers send their periodic heartbeat every 100 ms instead of Fast DDS's 3 s (a
+  profile file, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one already).  A reader
+  acknowledges on a heartbeat, so a stopping node's wait for its subscribers' acknowledgements
+  took up to 3 s, and a sample a lagging reader missed was resent that late.
+* Once the node has returned its exit code (its node destroyed, which deletes the DDS
+  participant, and rclpy shut down), the process ends at once with ``os._exit``: what the
+  interpreter's exit would still do (module teardown, the garbage collection of numba and rclpy,
+  Fast DDS's static factory destructor, which sleeps 100 ms) costs about 0.5 s of CPU, 1-10 s of
+  wall time on a loaded machine, and releases nothing that outlives the process.
 """
 
 import importlib
+import os
 import signal
 import sys
+import tempfile
+from pathlib import Path
+
+#: Fast DDS XML profile: the default data writer's heartbeat period, 100 ms.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="uw_manipulator_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
+</profiles>
+"""
+PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def fastdds_profile() -> Path:
+    """The profile file (written once per user in the temporary directory)."""
+    path = Path(tempfile.gettempdir()) / f"uw_manipulator_fastdds_{os.getuid()}.xml"
+    if not path.exists() or path.read_text() != FASTDDS_PROFILE:
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(FASTDDS_PROFILE)
+        os.replace(tmp, path)
+    return path
+
+
+def use_fastdds_profile() -> None:
+    """Give this process's Fast DDS participant our writer profile, unless the user set one."""
+    if not os.environ.get(PROFILE_ENV):
+        try:
+            os.environ[PROFILE_ENV] = str(fastdds_profile())
+        except OSError:
+            pass                # a read-only /tmp: Fast DDS's defaults then
 
 
 def _stop(signum, frame):
@@ -22,16 +67,32 @@ def wants_help(argv: list[str]) -> bool:
     return "-h" in head or "--help" in head
 
 
+def end_process(code: int):
+    """Flush stdout and stderr and end the process with ``code``, skipping interpreter exit."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def run(exe: str, argv: list[str]) -> int:
-    """Run node ``exe`` with the command-line arguments ``argv`` (``--ros-args ...``)."""
+    """Run node ``exe`` with the command-line arguments ``argv`` (``--ros-args ...``); a node
+    that ran ends the process with its exit code (``--help`` returns 0)."""
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     if wants_help(argv):
         from uw_manipulator.schema import node_help
         sys.stdout.write(node_help(exe))
         return 0
-    module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
-    return module.main(args=[exe, *argv])
+    use_fastdds_profile()
+    try:
+        module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
+        code = module.main(args=[exe, *argv])
+    except SystemExit as exc:          # a stop signal during the imports (_stop)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    end_process(code)
 
 
 if __name__ == "__main__":

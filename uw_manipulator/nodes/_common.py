@@ -43,6 +43,10 @@ ACK_TIMEOUT_S = 8.0
 #: and how long a second source is tolerated once the node runs (wall s).
 SOURCE_CHECK_S = 0.1
 SOLE_SOURCE_GRACE_S = 2.0
+#: Longest wait for the nodes that leave a graph before this one (s), and how long after they
+#: have gone from the graph (their node, then their DDS participant) a node still waits.
+PREDECESSOR_TIMEOUT_S = 3.0
+DEPARTURE_SETTLE_S = 0.1
 #: A teardown that takes longer than this is reported with a traceback and exit code 1.
 TEARDOWN_GUARD_S = 10.0
 #: Readiness flags: a late subscriber still gets the last value.
@@ -127,6 +131,9 @@ class SchemaNode(Node):
         self._steady = Clock(clock_type=STEADY)
         self._throttle: dict[str, float] = {}
         self._sim_tick = ClockMsg()         # reused by set_sim_time
+        #: Set when the node ends with the rest of its graph (the run is over): it then leaves
+        #: after the nodes before it (wait_for_predecessors).
+        self.leaving_with_graph = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -201,6 +208,7 @@ class SchemaNode(Node):
 
         def on_msg(msg: Bool):
             if msg.data:
+                self.leaving_with_graph = True
                 on_finished()
         self.finished_sub = self.create_subscription(Bool, names.plant_finished_relative(),
                                                      on_msg, LATCHED_QOS)
@@ -263,6 +271,26 @@ class SchemaNode(Node):
         if ts.ros_time_is_active:
             self._sim_tick.clock = stamp
             ts.clock_callback(self._sim_tick)
+
+    def wait_for_predecessors(self, timeout: float, serve=None) -> None:
+        """Wait (at most ``timeout`` wall s) until the nodes of our namespace that leave a graph
+        before us (:data:`uw_manipulator.names.STOP_ORDER`) are gone from the graph.
+
+        Fast DDS's participant deletion (``set_listener(nullptr)`` in ``destroy_node``) waits for
+        any discovery callback in flight while holding the lock that callback needs
+        (eProsima/Fast-DDS#6513): a node deleting its participant while a peer leaves can spin
+        for ever.  Leaving one after the other, each once the departure before it has been
+        seen, keeps such callbacks out of the way, for a run that ends by itself and for a
+        graph stopped at once (Ctrl-C on ``ros2 launch``) alike."""
+        rank = names.stop_rank(self.get_name())
+        if not rank:
+            return
+        ns = self.get_namespace()
+
+        def before_us(name, namespace):
+            r = names.stop_rank(name)
+            return namespace == ns and r is not None and r < rank
+        _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S, serve)
 
     def wait_for_acks(self, timeout: float, serve=None) -> list[str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
@@ -336,19 +364,24 @@ def run_node(factory, args=None, name: str | None = None) -> int:
 
 
 def _teardown(node: SchemaNode, loop, code: int) -> int:
-    """Clean-up, acknowledgements (services still answered), then the node's entities."""
+    """The nodes before us gone, clean-up, acknowledgements (services answered all along), then
+    the node's entities."""
+    serve = loop.serve_services if loop is not None else None
+    if node.leaving_with_graph:
+        node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve)
     try:
         node.on_shutdown()
     except Exception as exc:  # a failing clean-up must not hide the exit status
         print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr, flush=True)
         code = code or 1
-    serve = loop.serve_services if loop is not None else None
     missing = node.wait_for_acks(ACK_TIMEOUT_S, serve)
     if missing:
         print(f"[{node.get_name()}] not acknowledged by every subscriber within "
               f"{ACK_TIMEOUT_S:g} s: {', '.join(missing)}", file=sys.stderr, flush=True)
     # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1) rather
-    # than hang the graph's stop.
+    # than hang the graph's stop.  It covers destroying the node (which deletes the DDS
+    # participant) and rclpy's shutdown, nothing after: armed over the interpreter's exit too,
+    # it once turned a finished teardown's exit 0 into 1 on a loaded machine.
     faulthandler.dump_traceback_later(TEARDOWN_GUARD_S, exit=True)
     try:
         if serve is not None:
@@ -358,6 +391,7 @@ def _teardown(node: SchemaNode, loop, code: int) -> int:
         if loop is not None:
             loop.destroy()
         node.destroy_node()
+        rclpy.try_shutdown()
     finally:
         faulthandler.cancel_dump_traceback_later()
     return code

@@ -282,6 +282,8 @@ class WaitLoop:
         requests this way: a client that found the service gets a reply, never silence."""
         services = tuple(self.node.services)
         if not services:
+            if timeout_ns > 0:
+                time.sleep(timeout_ns / 1e9)
             return 0
         ws = _rclpy.WaitSet(0, 1, 0, 0, len(services), 0, self.context.handle)
         try:
@@ -334,4 +336,32 @@ def spin(node, stop: SignalStop | None = None) -> None:
         loop.spin()
     finally:
         loop.destroy()
+
+
+def wait_until_gone(node, leaving, timeout: float, settle: float, idle=None) -> bool:
+    """Wait (at most ``timeout`` wall s) until no node for which ``leaving(name, namespace)``
+    holds is in the graph any more, and ``settle`` s after that; whether that happened.
+
+    Fast DDS's participant deletion waits for any discovery callback in flight while holding the
+    lock that callback needs (eProsima/Fast-DDS#6513): deleting ours while a peer's departure is
+    being processed can spin for ever.  A peer's node leaves the graph first, its participant
+    just after; ``settle`` covers the second.  ``idle(timeout_ns)`` is called between looks (a
+    node keeps answering its services there); by default the thread sleeps 5 ms.
+    """
+    end = time.monotonic() + timeout
+    gone_at = None
+    while time.monotonic() < end:
+        present = any(leaving(n, ns) for n, ns in node.get_node_names_and_namespaces())
+        now = time.monotonic()
+        if present:
+            gone_at = None
+        elif gone_at is None:
+            gone_at = now
+        elif now - gone_at >= settle:
+            return True
+        if idle is not None:
+            idle(5_000_000)
+        else:
+            time.sleep(0.005)
+    return False
 

@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 
 from uw_manipulator import names
+from uw_manipulator.nodes import _spin
 from uw_manipulator.nodes._spin import WaitLoop
 
 
@@ -49,7 +50,13 @@ class RunMonitor:
         """Deliver what has arrived, waiting at most ``timeout_s``."""
         self.loop.spin_once(int(timeout_s * 1e9))
 
-    def close(self) -> None:
+    def close(self, settle: float = 0.1, timeout: float = 2.0) -> None:
+        """Leave once the graph's nodes have gone (and ``settle`` s after), so that deleting our
+        DDS participant never meets a departure being processed (see
+        :func:`~uw_manipulator.nodes._spin.wait_until_gone`)."""
+        ns = self.node.get_namespace()
+        _spin.wait_until_gone(self.node, lambda n, nsp: nsp == ns and
+                              names.stop_rank(n) is not None, timeout, settle)
         self.loop.destroy()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
