@@ -53,3 +53,10 @@ def dask_client():
     with Cluster(workers=2) as client:
         client.run(warm_up)     # the workers load the compiled kernels before the first test
         yield client
+
+
+def pytest_sessionfinish(session, exitstatus):
+    from graphutil import close_zygote
+
+    close_zygote()
+

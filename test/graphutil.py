@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from uw_manipulator.launcher import node_command
+from uw_manipulator.launcher import node_command  # noqa: F401  (tests start fresh nodes)
 
 #: Test runs on one machine split ROS domains 1..100 into blocks; a run holds one block (an
 #: flock, released when the process ends) and gives each test the next domain of it, so two
@@ -102,8 +102,43 @@ class Proc:
             self.popen.send_signal(sig)
 
 
+_ZYGOTE = None
+
+
+def zygote():
+    """This test run's zygote (:mod:`uw_manipulator.nodes._zygote`): node processes forked from
+    it start in a fraction of a second instead of importing and loading kernels each time."""
+    global _ZYGOTE
+    from uw_manipulator.launcher import Zygote
+
+    if _ZYGOTE is None or _ZYGOTE.popen.poll() is not None:
+        env = graph_env(0)
+        env["OPENBLAS_NUM_THREADS"] = "1"
+        _ZYGOTE = Zygote(Path(tempfile.mkdtemp(prefix="uw_test_zygote_")), env, None)
+    return _ZYGOTE
+
+
+def close_zygote() -> None:
+    """No more requests: the zygote leaves once its children have."""
+    if _ZYGOTE is not None and _ZYGOTE.popen.poll() is None:
+        _ZYGOTE.close_requests()
+        try:
+            _ZYGOTE.popen.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(_ZYGOTE.popen.pid, signal.SIGKILL)
+            _ZYGOTE.popen.wait()
+
+
+_NODE_IDS = itertools.count()
+
+
 class GraphHarness:
-    """Starts node processes, each in its own process group; :meth:`cleanup` kills them all."""
+    """Starts node processes, each in its own process group; :meth:`cleanup` kills them all.
+
+    A node started by name is forked from the run's zygote (the same entry point as ``python -m
+    uw_manipulator.nodes._boot EXE``, in a process of its own); ``cmd=`` starts a command as a
+    fresh process instead (the installed launchers, ``uw-manipulator node``, start-up itself).
+    """
 
     def __init__(self, tmp: Path):
         self.tmp = Path(tmp)
@@ -114,11 +149,17 @@ class GraphHarness:
 
     def node(self, exe: str, *ros_args: str, name: str | None = None, cmd=None) -> Proc:
         log = self.tmp / f"{name or exe}-{len(self.procs)}.log"
-        fh = open(log, "w")
-        p = subprocess.Popen(cmd or node_command(exe, ros_args), stdout=fh,
-                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env,
-                             start_new_session=True)
-        fh.close()
+        if cmd is None:
+            log.write_text("")
+            env = {k: self.env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+            p = zygote().request(f"{exe}-{next(_NODE_IDS)}", exe,
+                                 ["--ros-args", *ros_args] if ros_args else [], log, env=env,
+                                 session=True)
+        else:
+            fh = open(log, "w")
+            p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+            fh.close()
         proc = Proc(p, log)
         self.procs.append(proc)
         return proc
@@ -145,7 +186,7 @@ class GraphHarness:
         for p in self.probes:
             p.close()
         for proc in self.procs:
-            if proc.popen.poll() is None:
+            if proc.popen.poll() is None and proc.popen.pid is not None:
                 try:
                     os.killpg(proc.popen.pid, signal.SIGKILL)
                 except ProcessLookupError:
@@ -162,9 +203,12 @@ class RosProbe:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
+        from uw_manipulator.nodes._ddslock import creating_participant
+
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node(name, context=self.context)
+        with creating_participant(domain):
+            self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list] = {}

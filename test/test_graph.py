@@ -241,8 +241,11 @@ def _handlers_installed(pid: int, signum: int) -> bool:
 def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig, entry):
     """The nodes' entry point makes a stop that lands before the node runs exit 0 too, both
     as the launcher (and lib/uw_manipulator/<exe>) start a node and as `uw-manipulator node`."""
+    from uw_manipulator.launcher import node_command
+
+    # A fresh process (not one forked from the test run's warm zygote): start-up is the point.
     cmd = [sys.executable, "-m", "uw_manipulator.cli", "node", "fsmc_controller"] \
-        if entry == "cli" else None
+        if entry == "cli" else node_command("fsmc_controller")
     p = graph.node("fsmc_controller", cmd=cmd)
     # Python itself catches SIGINT from the start; SIGTERM only once the entry point has taken
     # both over.  From then until the node runs, the imports (numba, rclpy) take a second.
@@ -305,7 +308,8 @@ def _start_run(graph, tmp_path):
 
 def test_sigterm_stops_run_and_its_graph(graph, tmp_path):
     p, marker = _start_run(graph, tmp_path)
-    assert len(graph_processes(marker)) == 3          # plant, trajectory, controller
+    # plant, trajectory, controller, and the zygote they were forked from
+    assert len(graph_processes(marker)) == 4
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err

@@ -12,7 +12,9 @@ through a monitor the caller may pass in.
 
 from __future__ import annotations
 
+import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -105,14 +107,134 @@ class NodeProcess:
         return rc
 
 
+class ForkedProcess:
+    """A node process forked by the graph's zygote (:mod:`uw_manipulator.nodes._zygote`), with
+    the part of :class:`subprocess.Popen`'s interface the launcher uses; its pid and exit code
+    come from the zygote's reports."""
+
+    def __init__(self, zygote: "Zygote", name: str):
+        self.zygote, self.name = zygote, name
+        self._pid: int | None = None
+        self.returncode: int | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """The process id, once the zygote has forked it (waits for that, at most a minute)."""
+        end = time.monotonic() + 60.0
+        while self._pid is None and self.returncode is None and time.monotonic() < end:
+            self.zygote.pump(POLL_S)
+        return self._pid
+
+    def poll(self) -> int | None:
+        self.zygote.pump()
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() >= end:
+                raise subprocess.TimeoutExpired(self.name, timeout)
+            self.zygote.pump(POLL_S)
+        return self.returncode
+
+    def send_signal(self, sig) -> None:
+        if self.returncode is not None:
+            return
+        if self._pid is None:            # not forked yet: the zygote takes it with it
+            self.zygote.popen.send_signal(signal.SIGTERM)
+            return
+        try:
+            os.kill(self._pid, sig)
+        except ProcessLookupError:
+            pass
+
+
+class Zygote:
+    """One warm process that forks the graph's node processes (see
+    :mod:`uw_manipulator.nodes._zygote`): the imports and kernel loading of every node are paid
+    once per graph instead of once per node."""
+
+    def __init__(self, run_dir: Path, env: dict, pgid: int | None):
+        log = open(run_dir / "zygote.log", "w")
+        kw = {"process_group": 0 if pgid is None else pgid}
+        self.popen = subprocess.Popen([sys.executable, "-u", "-m", "uw_manipulator.nodes._zygote"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                      env=env, preexec_fn=_die_with_parent, **kw)
+        log.close()
+        self.log = run_dir / "zygote.log"
+        os.set_blocking(self.popen.stdout.fileno(), False)
+        self.children: dict[str, ForkedProcess] = {}
+        self._buf = b""
+        self.error = ""
+
+    def request(self, name: str, exe: str, argv, log: Path, env: dict | None = None,
+                session: bool = False) -> ForkedProcess:
+        """Ask for node ``exe`` as process ``name`` (unique); ``env``: variables set in the
+        child; ``session``: in a process group of its own."""
+        proc = self.children[name] = ForkedProcess(self, name)
+        line = json.dumps({"name": name, "exe": exe, "argv": list(argv), "log": str(log),
+                           "env": env or {}, "session": session})
+        self.popen.stdin.write((line + "\n").encode())
+        self.popen.stdin.flush()
+        return proc
+
+    def close_requests(self) -> None:
+        self.popen.stdin.close()
+
+    def pump(self, wait: float = 0.0) -> None:
+        """Take the zygote's reports that have arrived (waiting up to ``wait`` s for one)."""
+        if wait > 0:
+            select.select([self.popen.stdout], [], [], wait)
+        try:
+            chunk = self.popen.stdout.read()
+        except (OSError, ValueError):
+            chunk = None
+        if chunk:
+            self._buf += chunk
+        *lines, self._buf = self._buf.split(b"\n")
+        for line in lines:
+            if not line.strip():
+                continue
+            event = json.loads(line)
+            if "started" in event:
+                self.children[event["started"]]._pid = event["pid"]
+            elif "exited" in event:
+                self.children[event["exited"]].returncode = event["code"]
+            elif "error" in event:
+                self.error = event["error"]
+        if self.popen.poll() is not None and not chunk and not self._buf:
+            # The zygote is gone: a node it never reported on did not run.
+            for child in self.children.values():
+                if child.returncode is None:
+                    child.returncode = 1 if child._pid is None else -signal.SIGKILL
+
+
 @dataclass
 class Graph:
-    """Node processes in one process group."""
+    """Node processes in one process group (started one by one, or forked by a zygote)."""
 
     run_dir: Path
     env: dict
     procs: list[NodeProcess] = field(default_factory=list)
     pgid: int | None = None
+    zygote: Zygote | None = None
+
+    def start_forked(self, nodes) -> list[NodeProcess]:
+        """Start the nodes ``[(name, exe, ros_args)]`` as children of one zygote."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.zygote = Zygote(self.run_dir, self.env, self.pgid)
+        if self.pgid is None:
+            self.pgid = self.zygote.popen.pid
+        out = []
+        for name, exe, ros_args in nodes:
+            log = self.run_dir / f"{name}.log"
+            log.write_text("")
+            argv = ["--ros-args", *ros_args] if ros_args else []
+            proc = NodeProcess(name, self.zygote.request(name, exe, argv, log), log)
+            self.procs.append(proc)
+            out.append(proc)
+        self.zygote.close_requests()
+        return out
 
     def start(self, name: str, exe: str, ros_args=()) -> NodeProcess:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -185,7 +307,18 @@ class Graph:
             for p in self.procs:
                 p.popen.wait()
                 p.poll()
+        self.reap_zygote()
         return self.codes()
+
+    def reap_zygote(self, timeout: float = 5.0) -> None:
+        """The zygote leaves once its children have: wait for it (kill it after ``timeout``)."""
+        if self.zygote is None:
+            return
+        try:
+            self.zygote.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.zygote.popen.kill()
+            self.zygote.popen.wait()
 
     def codes(self) -> dict[str, int | None]:
         return {p.name: p.poll() for p in self.procs}
@@ -216,7 +349,8 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
               domain_id: int | None = None, monitor=None, namespace: str = "/",
               plant_overrides: dict | None = None,
               finish_grace: float = FINISH_GRACE_S,
-              stop_timeout: float = STOP_TIMEOUT_S, stop=None) -> RunOutcome:
+              stop_timeout: float = STOP_TIMEOUT_S, stop=None,
+              forked: bool = True) -> RunOutcome:
     """Plant, trajectory, controller (and recorder when ``bag``) as processes; wait for the end.
 
     Parameters
@@ -228,6 +362,9 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
         ``monitor(graph)`` is called once the processes are started and returns an object with
         ``spin_once(timeout_s)`` and ``close()`` (a :class:`~uw_manipulator.nodes.monitor.
         RunMonitor`), turned while the launcher waits: how the caller shows progress.
+    forked : bool
+        Fork the node processes from one warm zygote (default) rather than start each from
+        scratch; the same processes either way, the first only sooner.
     stop : threading.Event, optional
         Set from another thread: end the run as Ctrl-C would (a caller running several graphs
         at once in threads; signals reach only the main thread).
@@ -243,6 +380,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     for f in params:
         files += ["--params-file", str(f)]
     env = node_env(domain_id)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")     # no BLAS threads (none is used; see _zygote)
     env[RUN_DIR_ENV] = str(run_dir.resolve())   # lets tools find the graph's nodes
     graph = Graph(run_dir, env)
     t0 = time.monotonic()
@@ -255,12 +393,14 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     watcher = None
     plant_done = all_done = None
     try:
-        plant = None
-        for name, exe in graphspec.graph_nodes(controller, record=bag is not None):
-            own = ["--params-file", str(overlay_file)] if name in overlay else []
-            proc = graph.start(name, exe, [*files, *own])
-            if name == "plant":
-                plant = proc
+        nodes = [(name, exe, [*files, *(["--params-file", str(overlay_file)]
+                                        if name in overlay else [])])
+                 for name, exe in graphspec.graph_nodes(controller, record=bag is not None)]
+        if forked:
+            procs = graph.start_forked(nodes)
+        else:
+            procs = [graph.start(*node) for node in nodes]
+        plant = next(p for p in procs if p.name == names.PLANT)
         if monitor is not None:
             watcher = monitor(graph)
 
@@ -288,7 +428,15 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
             message = (f"{late} still running {finish_grace:g} s after the plant finished; "
                        "stopped with SIGINT")
     except _GraphError as err:
-        message = f"{err}\n--- last lines of {err.proc.log} ---\n{err.proc.tail()}"
+        if graph.zygote is not None and err.proc.popen._pid is None:
+            # The zygote could not fork this node: its own log says why.
+            why = graph.zygote.error or "see its log"
+            message = (f"{err}: the zygote could not start it ({why})"
+                       f"\n--- last lines of {graph.zygote.log} ---\n"
+                       + "\n".join(graph.zygote.log.read_text(errors="replace")
+                                   .splitlines()[-8:]))
+        else:
+            message = f"{err}\n--- last lines of {err.proc.log} ---\n{err.proc.tail()}"
     except KeyboardInterrupt:
         message = "interrupted"
     finally:
@@ -298,6 +446,8 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
             finally:
                 watcher.close()
     codes = graph.stop(stop_timeout) if graph.running() else graph.codes()
+    if graph.zygote is not None:
+        graph.reap_zygote()
     bad = {n: c for n, c in codes.items() if c != 0}
     if message == "interrupted" and bad:
         message += "; did not stop cleanly: " + ", ".join(f"{n} (exit {c})"

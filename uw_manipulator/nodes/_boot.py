@@ -5,7 +5,11 @@ SIGINT/SIGTERM over itself once it runs (:class:`~uw_manipulator.nodes._spin.Sig
 before that it spends a second importing numba and rclpy, and a stop signal then would kill it.
 This module, which imports only the standard library, makes such a signal a clean exit 0 as well.
 
-Two process-wide settings are made here, before rclpy starts Fast DDS:
+Process-wide settings made here, before rclpy starts Fast DDS:
+
+* A participant announces itself 10 times, 50 ms apart, at start (Fast DDS: 5, 100 ms apart),
+  then every 0.5 s (Fast DDS: 3 s).  A lost first announcement used to leave a node unseen by
+  its peers for up to 3 s; a graph's start-up waits for the slowest pair.
 
 * Reliable writers send their periodic heartbeat every 100 ms instead of Fast DDS's 3 s (a
   profile file, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one already).  A reader
@@ -28,6 +32,19 @@ from pathlib import Path
 #: Fast DDS XML profile: the default data writer's heartbeat period, 100 ms.
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="uw_manipulator_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          <initialAnnouncements>
+            <count>10</count>
+            <period><sec>0</sec><nanosec>50000000</nanosec></period>
+          </initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="uw_manipulator_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>

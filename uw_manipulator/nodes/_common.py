@@ -22,7 +22,7 @@ from std_msgs.msg import Bool
 
 from uw_manipulator import names
 from uw_manipulator import schema as config
-from uw_manipulator.nodes import _spin
+from uw_manipulator.nodes import _ddslock, _spin
 
 # The names are spelled in uw_manipulator.names; these are the nodes' short forms.
 JOINT_NAMES = names.JOINT_NAMES
@@ -99,7 +99,9 @@ class SchemaNode(Node):
     """
 
     def __init__(self, node_name: str, schema_name: str | None = None, **kw):
-        super().__init__(node_name, **kw)
+        context = kw.get("context") or rclpy.get_default_context()
+        with _ddslock.creating_participant(context.get_domain_id()):
+            super().__init__(node_name, **kw)
         # Parameters rclpy declares itself (use_sim_time, start_type_description_service):
         # a reloaded `ros2 param dump` holds them, and they are not foreign.
         rclpy_own = set(self._parameters)

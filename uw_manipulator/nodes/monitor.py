@@ -15,7 +15,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 
 from uw_manipulator import names
-from uw_manipulator.nodes import _spin
+from uw_manipulator.nodes import _ddslock, _spin
+from uw_manipulator.nodes._common import LATCHED_QOS
 from uw_manipulator.nodes._spin import WaitLoop
 
 
@@ -35,15 +36,19 @@ class RunMonitor:
     """
 
     def __init__(self, on_stats, domain_id: int | None = None, namespace: str = "/"):
+        from uw_manipulator.nodes._boot import use_fastdds_profile
+
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        use_fastdds_profile()              # the nodes' discovery settings, for this process too
         self.context = Context()
         kw = {} if domain_id is None else {"domain_id": int(domain_id)}
         rclpy.init(context=self.context, args=[], **kw)
-        self.node = rclpy.create_node(f"uw_run_monitor_{os.getpid()}", namespace=namespace,
-                                      context=self.context, start_parameter_services=False,
-                                      enable_rosout=False)
+        with _ddslock.creating_participant(self.context.get_domain_id()):
+            self.node = rclpy.create_node(f"uw_run_monitor_{os.getpid()}", namespace=namespace,
+                                          context=self.context, start_parameter_services=False,
+                                          enable_rosout=False)
         self.node.create_subscription(DiagnosticStatus, f"{names.PLANT}/{names.STATS[2:]}",
-                                      lambda m: on_stats(stats_values(m)), 10)
+                                      lambda m: on_stats(stats_values(m)), LATCHED_QOS)
         self.loop = WaitLoop(self.node)
 
     def spin_once(self, timeout_s: float) -> None:

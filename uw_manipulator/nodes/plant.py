@@ -83,7 +83,8 @@ class PlantNode(SchemaNode):
         self.breakdown_pub = self.create_publisher(Float64MultiArray, names.TORQUE_BREAKDOWN,
                                                    DATA_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, names.MARKERS, 10)
-        self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, 10)
+        # Latched: whoever looks late (a progress monitor, a recorder) still gets the latest.
+        self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, LATCHED_QOS)
         # The orderly end of a run: latched, so a node that looks late still learns it.
         self.finished_pub = self.create_publisher(Bool, names.FINISHED, LATCHED_QOS)
         # The plant does not subscribe to references; it only looks whether a trajectory is

@@ -36,7 +36,8 @@ from uw_manipulator.bag.logtime import LogClock, cdr_stamp_ns
 from uw_manipulator.bag.loss import SequenceTracker
 from uw_manipulator.bag.schema import qos_yaml
 from uw_manipulator.bag.writer import BagWriter
-from uw_manipulator.nodes._common import NodeFinished, SchemaNode, StartupError, run_node
+from uw_manipulator.nodes._common import (LATCHED_QOS, NodeFinished, SchemaNode, StartupError,
+                                          run_node)
 from uw_manipulator.nodes._spin import take_all
 from uw_manipulator.simtime import set_stamp
 
@@ -95,7 +96,7 @@ class RecorderNode(SchemaNode):
         if self.ready_subs:
             self.signal_ready_when_connected(self.ready_subs,
                                              f"{len(self.ready_subs)} topics have publishers")
-        self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, 10)
+        self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, LATCHED_QOS)
         self.follow_plant(self.on_plant_finished)
         self.discover()
         if v["discovery_period"] > 0:

@@ -30,6 +30,9 @@ class TrajectoryNode(SchemaNode):
             self.dt_ns = period_ns(self.values["dt"])
         except ValueError as exc:
             raise StartupError(str(exc)) from None
+        # Load the trajectory kernel now, before ~/ready, not on the first tick (the lockstep
+        # plant's first step would wait for it).
+        self.trajectory.evaluate(0.0)
         self.lookahead = self.values["lookahead"]
         self.pub = self.create_publisher(JointTrajectory, REF_TOPIC, DATA_QOS)
         self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS)

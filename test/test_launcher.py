@@ -1,0 +1,67 @@
+"""The launcher: node processes forked from a warm zygote, their exit codes, the stop order."""
+
+import signal
+
+from uw_manipulator import names
+from graphutil import next_domain
+from uw_manipulator.launcher import Graph, Zygote, node_env
+
+
+def test_forked_nodes_are_processes_of_their_own_with_their_exit_codes(tmp_path):
+    """Each child runs the node's entry point in a process of its own: --help exits 0 there,
+    an unknown executable 1; the zygote reports both and leaves after its last child."""
+    z = Zygote(tmp_path, node_env(None), None)
+    try:
+        ok = z.request("plant", "plant", ["--help"], tmp_path / "plant.log")
+        bad = z.request("bogus", "no_such_node", [], tmp_path / "bogus.log")
+        z.close_requests()
+        assert ok.wait(120) == 0 and bad.wait(120) == 1
+        assert ok.pid not in (None, bad.pid, z.popen.pid)
+        assert z.popen.wait(30) == 0
+    finally:
+        if z.popen.poll() is None:
+            z.popen.kill()
+    assert "usage: ros2 run uw_manipulator plant" in (tmp_path / "plant.log").read_text()
+    assert "No module named 'uw_manipulator.nodes.no_such_node'" in (
+        tmp_path / "bogus.log").read_text()
+
+
+def test_a_forked_run_gives_every_node_its_log_and_exit_code(tmp_path):
+    """A whole run through the zygote: every node ends by itself with 0."""
+    from conftest import REPO
+    from uw_manipulator.launcher import run_graph
+
+    out = run_graph("smc", [str(REPO / "config" / "paper.yaml")], tmp_path / "run",
+                    duration=0.05, domain_id=next_domain())
+    assert out.code == 0, out.message
+    assert set(out.codes) == {"plant", "trajectory", "smc_controller"}
+    assert all(c == 0 for c in out.codes.values())
+    assert "finished: mode=lockstep, steps=50" in (tmp_path / "run" / "plant.log").read_text()
+
+
+def test_a_stop_signals_the_nodes_in_stop_order(tmp_path, monkeypatch):
+    """SIGINT to one node at a time, plant first, recorder last."""
+    sent = []
+
+    class Fake:
+        def __init__(self, name):
+            self.name, self.returncode, self.pid = name, None, 1
+
+        def poll(self):
+            return self.returncode
+
+        def send_signal(self, sig):
+            sent.append((self.name, sig))
+            self.returncode = 0
+
+        def wait(self, timeout=None):
+            return self.returncode
+
+    from uw_manipulator.launcher import NodeProcess
+    g = Graph(tmp_path, {})
+    for n in ("recorder", "trajectory", "fsmc_controller", "plant"):
+        g.procs.append(NodeProcess(n, Fake(n), tmp_path / f"{n}.log"))
+    g.stop(5)
+    assert [n for n, _ in sent] == ["plant", "trajectory", "fsmc_controller", "recorder"]
+    assert {s for _, s in sent} == {signal.SIGINT}
+    assert [names.stop_rank(n) for n, _ in sent] == sorted(names.stop_rank(n) for n, _ in sent)
