@@ -86,7 +86,8 @@ setup(
         # On a ROS 2 Jazzy install from apt these come with ROS; in a plain venv, take the wheels.
         "ros": ["ros-jazzy-rclpy[fastrtps]==7.1.6", "ros-jazzy-common-interfaces==5.3.6"],
         "test": ["pytest>=8", "pytest-timeout>=2.3", "hypothesis>=6", "pin>=3", "rosbags>=0.10",
-                 "ruff>=0.5", "selenium>=4.11"],  # selenium: the report test in Chromium
+                 "ruff>=0.5", "selenium>=4.11",  # selenium: the report test in Chromium
+                 "pytest-xdist>=3.5", "wheel"],  # wheel: test_package builds one
     },
     zip_safe=False,
     maintainer="uw_manipulator developers",

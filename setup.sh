@@ -7,4 +7,6 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q ".[ros,test]"
+# Compile the numerical kernels into the user cache once (~20 s), not in the first run or test.
+.venv/bin/python -m uw_manipulator.warmup
 echo "setup.sh: .venv ready ($(.venv/bin/python --version))"

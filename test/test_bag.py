@@ -16,7 +16,7 @@ from uw_manipulator import config
 from uw_manipulator.bag import (BagWriter, LogClock, cdr_stamp_ns, decode_messages, has_summary,
                                 iter_messages, message_definition, read_metadata, read_run,
                                 repair)
-from uw_manipulator.names import graph_topics, topic_type_list
+from uw_manipulator.names import topic_type_list
 from uw_manipulator.metrics import summarize
 from conftest import REPO
 
@@ -173,8 +173,12 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     from test_graph import hand_made_graph
 
     bag = tmp_path / "lag"
-    procs = hand_made_graph(graph, tmp_path, duration=0.3, bag=bag)
     probe = graph.probe()
+    probe.subscribe("/joint_states", JointState)
+    # The plant waits for the probe too (controller, recorder, probe): a 0.3 s run may be over
+    # before a late subscriber is matched.
+    procs = hand_made_graph(graph, tmp_path, duration=0.3, bag=bag,
+                            plant=("-p", "startup_subscribers:=3"))
     probe.wait_for_messages("/joint_states", JointState)
     procs["recorder"].signal(signal.SIGSTOP)
     try:
@@ -187,7 +191,8 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
         counts[topic] = counts.get(topic, 0) + 1
     assert counts == {t: expected_count(t, 300) for t in LOCKSTEP_TOPICS}
-    assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
+    custom = read_metadata(bag)["custom_data"]
+    assert custom["lost_messages_total"] == "0", custom["lost_messages"]
 
 
 def test_definitions_are_full_and_parse():
@@ -258,7 +263,11 @@ def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path)
     """The player waits for the recorder on every topic, and for its acknowledgements before it
     exits: then all that was replayed is in the recorder, which records it when stopped."""
     again = tmp_path / "again"
-    topics = "[" + ",".join(f"'{t}'" for t in topic_type_list(graph_topics("fsmc"))) + "]"
+    # Every topic of the bag (the ready flags, stats and diagnostics too), or the player waits
+    # its startup_timeout for a subscriber of those.
+    in_bag = [(t["topic_metadata"]["name"], t["topic_metadata"]["type"])
+              for t in read_metadata(recorded)["topics_with_message_count"]]
+    topics = "[" + ",".join(f"'{t}'" for t in topic_type_list(in_bag)) + "]"
     rec = graph.node("recorder", "-p", f"bag:={again}", "-p", f"subscribe_at_start:={topics}",
                      "-p", "discovery_period:=0.0", "-p", "stop_with_plant:=false")
     r = graph.cli("replay", str(recorded), "--rate", "4", "--wait-for-subscribers", "1")
@@ -298,7 +307,11 @@ def test_decode_matches_rosbags_for_markers(recorded):
 
 
 def test_recorder_picks_up_topics_that_appear_late(graph, tmp_path):
-    """No topic given: the recorder finds /reference_trajectory once the trajectory starts."""
+    """No topic given: the recorder finds /reference_trajectory once the trajectory starts,
+    and accounts for every message the trajectory sent (recorded, or sent before the
+    trajectory's writer had matched the recorder's new reader)."""
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticStatus
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
@@ -306,22 +319,40 @@ def test_recorder_picks_up_topics_that_appear_late(graph, tmp_path):
 
     bag = tmp_path / "late"
     rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "regex:=^/reference",
-                     "-p", "discovery_period:=0.1")
+                     "-p", "discovery_period:=0.1", "-p", "stats_period:=0.05")
     probe = graph.probe()
     graph.node("trajectory")
     probe.subscribe("/reference_trajectory", JointTrajectory)
+    probe.subscribe("/recorder/stats", DiagnosticStatus, latched=True)
     # The recorder's subscription and ours: the trajectory has both readers in the graph.
     assert probe.spin_until(
         lambda: probe.node.count_subscribers("/reference_trajectory") >= 2, 60), rec.text()
     pub = probe.node.create_publisher(Clock, "/clock", DATA_QOS)
     assert probe.spin_until(lambda: pub.get_subscription_count() >= 1, 60)
     probe.wait_ready("/trajectory/ready")
-    for k in range(50):
-        msg = Clock()
-        msg.clock.nanosec = k * 1_000_000      # the trajectory's dt apart
-        pub.publish(msg)
+
+    def recorded() -> int:
+        stats = probe.received["/recorder/stats"]
+        values = {kv.key: kv.value for kv in stats[-1].values} if stats else {}
+        return int(values.get("/reference_trajectory recorded", 0))
+
+    # One tick at a time until the recorder has a reference (the trajectory's writer may match
+    # the recorder's reader later than the graph shows it), then a burst.
+    k = 0
+    while k < 40 and recorded() == 0:
+        pub.publish(Clock(clock=Time(nanosec=k * 1_000_000)))   # the trajectory's dt apart
+        k += 1
+        probe.wait_for_messages("/reference_trajectory", JointTrajectory, k + LOOKAHEAD)
+        probe.spin_until(lambda: recorded() > 0, 0.5)
+    assert recorded() > 0, rec.text()
+    for k in range(k, 50):
+        pub.publish(Clock(clock=Time(nanosec=k * 1_000_000)))
     probe.wait_for_messages("/reference_trajectory", JointTrajectory, 50 + LOOKAHEAD)
     rec.signal(signal.SIGINT)
     assert rec.wait(30) == 0
     topics = [t for t, _, _, _ in iter_messages(bag)]
-    assert set(topics) == {"/reference_trajectory"} and len(topics) == 50 + LOOKAHEAD
+    custom = read_metadata(bag)["custom_data"]
+    early = json.loads(custom.get("missed_before_first", "{}")).get("/reference_trajectory", 0)
+    assert set(topics) == {"/reference_trajectory"}
+    assert len(topics) + early == 50 + LOOKAHEAD, (len(topics), early)
+    assert json.loads(custom["lost_messages"]) == {"/reference_trajectory": 0}

@@ -20,6 +20,8 @@ def test_overlay_is_keyed_by_node_and_holds_the_run_settings(tmp_path):
     assert plant["mode"] == "realtime" and plant["duration"] == 2.5
     assert plant["startup_subscribers"] == 2
     assert plant["wait_for"] == ["trajectory/ready", "fsmc_controller/ready", "recorder/ready"]
+    # Reference and command reach the recorder as well before the nodes report ready.
+    assert ov["trajectory"] == ov["fsmc_controller"] == {"ready_subscribers": 2}
     rec = ov["recorder"]
     assert rec["bag"] == str(tmp_path / "b")
     assert "/fsmc_controller/internals=std_msgs/msg/Float64MultiArray" in rec[

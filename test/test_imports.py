@@ -44,3 +44,19 @@ def test_a_node_asked_for_help_loads_nothing_heavy():
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    assert _boot.run('fsmc_controller', ['--help']) == 0")
     assert loaded_after(code) == []
+
+
+def test_warmup_loads_every_kernel_the_runs_call_without_rclpy():
+    """setup.sh's ``python -m uw_manipulator.warmup``: afterwards the kernels of the nodes,
+    of simulate's compiled loop and of the studies are compiled (or loaded from the cache)."""
+    code = ("from uw_manipulator import warmup, _kernels as K; warmup.warm_all(); "
+            "print(json.dumps({n: len(getattr(K, n).signatures) for n in ("
+            "'integrate', 'control_step', 'trajectory_eval', 'closed_loop', "
+            "'torque_breakdown')}))")
+    r = subprocess.run([sys.executable, "-c", PROBE.format(code="import json\n" + code,
+                                                           heavy=HEAVY)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert all(n >= 1 for n in json.loads(lines[-2]).values()), lines[-2]
+    assert "rclpy" not in json.loads(lines[-1])

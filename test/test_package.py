@@ -95,6 +95,7 @@ def test_installed_scripts_run_without_an_activated_venv(tmp_path):
 def _copy_project(dst: Path) -> Path:
     import shutil
 
+    dst.mkdir(parents=True, exist_ok=True)
     for name in ("setup.py", "setup.cfg", "package.xml", "README.md"):
         shutil.copy(REPO / name, dst / name)
     for name in ("uw_manipulator", "scripts", "config", "launch", "resource"):

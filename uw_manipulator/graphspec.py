@@ -36,7 +36,8 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     """Per-run parameters ``{node: {name: value}}`` of a graph with ``controller``.
 
     The plant waits for the ready flags of the other nodes (the lockstep start-up handshake)
-    and, when recording (``bag`` given), for a second ``joint_states`` subscriber; the recorder
+    and, when recording (``bag`` given), for a second ``joint_states`` subscriber, and the
+    trajectory and controller for a second subscriber of their outputs; the recorder
     subscribes at once to every topic the graph publishes.
     """
     ctrl = names.CONTROLLERS[controller]
@@ -51,6 +52,10 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
         plant_p["duration"] = float(duration)
     out = {names.PLANT: plant_p}
     if bag is not None:
+        # The trajectory's reference and the controller's command reach the recorder too
+        # before they report ready.
+        out[names.TRAJECTORY] = {"ready_subscribers": 2}
+        out[ctrl] = {"ready_subscribers": 2}
         out[names.RECORDER] = {
             "bag": str(bag),
             "subscribe_at_start": names.topic_type_list(names.graph_topics(controller,

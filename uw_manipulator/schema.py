@@ -203,9 +203,17 @@ _STOP_WITH_PLANT = Param("stop_with_plant", True, "exit 0 once the plant announc
                          "run on plant/finished; false: keep running, a plant started again "
                          "begins a new run")
 
+_READY_SUBSCRIBERS = Param(
+    "ready_subscribers", 1, "lockstep: subscriptions the node's output (the trajectory's "
+    "reference, the controller's command) must have matched before the node reports ~/ready: "
+    "the controller or the plant, plus a recorder when recording (a recorder's reader sees our "
+    "writer before our writer sees it; what we sent meanwhile would never reach the bag)",
+    "", 1, 100)
+
 TRAJECTORY = [
     _DT,
     _STOP_WITH_PLANT,
+    _READY_SUBSCRIBERS,
     Param("lookahead", 1, "also publish the references of this many following steps "
           "(t_k + j·dt) on each /clock tick, so the controller has its reference before the "
           "state arrives and the trajectory is off the lockstep critical path; 0: only t_k",
@@ -236,6 +244,7 @@ _GAINS = [
 ]
 _COMMON = [
     _STOP_WITH_PLANT,
+    _READY_SUBSCRIBERS,
     Param("tau_max", [0.0, 0.0], "torque limit per joint; 0 means none", "N·m", 0, 1e12,
           length=2, runtime=True),
     Param("use_nominal_model", True, "include the model term (tau_eq) from the nominal model"),

@@ -43,6 +43,8 @@ ACK_TIMEOUT_S = 8.0
 #: and how long a second source is tolerated once the node runs (wall s).
 SOURCE_CHECK_S = 0.1
 SOLE_SOURCE_GRACE_S = 2.0
+#: How long a node waits for discovery to name another publisher it has seen (wall s).
+NAME_DISCOVERY_S = 1.0
 #: Longest wait for the nodes that leave a graph before this one (s), and how long after they
 #: have gone from the graph (their node, then their DDS participant) a node still waits.
 PREDECESSOR_TIMEOUT_S = 3.0
@@ -182,21 +184,25 @@ class SchemaNode(Node):
             self._throttle[key] = now
             self.get_logger().warning(message)
 
-    def signal_ready_when_connected(self, subscriptions, what: str, publishers=()) -> None:
+    def signal_ready_when_connected(self, subscriptions, what: str, publishers=(),
+                                    at_least=()) -> None:
         """Publish ``True`` once on the latched ``~/ready`` when every subscription has a
         matched publisher and every one of ``publishers`` has matched every subscription the
-        graph shows on its topic, so a lockstep plant can wait for this node (``wait_for``).
+        graph shows on its topic, and at least the matching number of ``at_least`` (default
+        0), so a lockstep plant can wait for this node (``wait_for``).
 
         The second half matters for a recorder started before us: a volatile message sent
         before our writer has matched its reader never reaches the bag, whatever the
-        recorder's own ready flag says (that one proves only its reader side)."""
+        recorder's own ready flag says (that one proves only its reader side), and our graph
+        view may not show the recorder yet either; ``at_least`` closes that gap."""
         self._ready_pub = self.create_publisher(Bool, "~/ready", LATCHED_QOS)
         subs = list(subscriptions)
         pubs = list(publishers)
+        least = list(at_least) + [0] * (len(pubs) - len(at_least))
 
         def check():
             if all(s.get_publisher_count() >= 1 for s in subs) and all(
-                    self.reaches_graph(p) for p in pubs):
+                    self.reaches_graph(p, n) for p, n in zip(pubs, least)):
                 self._ready_pub.publish(Bool(data=True))
                 self.get_logger().info(f"connected: {what}")
                 self.destroy_timer(timer)

@@ -57,8 +57,10 @@ class ControllerNode(SchemaNode):
                 self.create_subscription(JointTrajectory, REF_TOPIC, self.on_reference,
                                          DATA_QOS)]
         self.refs_topic = subs[1].topic_name
+        n_out = self.values["ready_subscribers"]   # plant (+ recorder); ~/internals: 1 fewer
         self.signal_ready_when_connected(subs, f"{subs[0].topic_name} and {subs[1].topic_name}",
-                                         publishers=[self.cmd_pub, self.int_pub])
+                                         publishers=[self.cmd_pub, self.int_pub],
+                                         at_least=[n_out, n_out - 1])
         self.watch_single_source(subs[0], "states")
         self.follow_plant(self.on_plant_finished)
         self.answered = 0

@@ -22,7 +22,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uw_manipulator import config, names
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
-                                          LATCHED_QOS, REF_TOPIC, SOLE_SOURCE_GRACE_S,
+                                          LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
+                                          SOLE_SOURCE_GRACE_S,
                                           STATE_TOPIC, NodeFinished,
                                           SchemaNode, StartupError, run_node)
 from uw_manipulator.simtime import set_stamp, steps_for
@@ -82,7 +83,8 @@ class PlantNode(SchemaNode):
         self.state_pub = self.create_publisher(JointState, STATE_TOPIC, DATA_QOS)
         self.breakdown_pub = self.create_publisher(Float64MultiArray, names.TORQUE_BREAKDOWN,
                                                    DATA_QOS)
-        self.marker_pub = self.create_publisher(MarkerArray, names.MARKERS, 10)
+        # The data QoS (not depth 10): a recorder that lags behind still gets every marker.
+        self.marker_pub = self.create_publisher(MarkerArray, names.MARKERS, DATA_QOS)
         # Latched: whoever looks late (a progress monitor, a recorder) still gets the latest.
         self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, LATCHED_QOS)
         # The orderly end of a run: latched, so a node that looks late still learns it.
@@ -169,9 +171,11 @@ class PlantNode(SchemaNode):
         """End with exit 1 when another node publishes our /clock or state topic: a second
         graph on the same ROS domain would otherwise be mixed into this one's data.
 
-        Before the first step the plant refuses at once.  A plant already stepping gives the
-        other node ``SOLE_SOURCE_GRACE_S`` to refuse in turn (a plant started by hand beside a
-        running graph does, as it starts), so that the graph that was there first survives."""
+        Before the first step the plant refuses at once.  A plant that had been stepping for
+        ``SOLE_SOURCE_GRACE_S`` when it saw the other gives that one as long to refuse in turn
+        (a plant started by hand beside a running graph does), so that the graph that was there
+        first survives; one that had only just started (discovery may have shown it the other
+        graph's controller before that graph's plant) is the newcomer, and refuses at once."""
         others = []
         for pub in (self.clock_pub, self.state_pub):
             infos = self.get_publishers_info_by_topic(pub.topic_name)
@@ -186,9 +190,16 @@ class PlantNode(SchemaNode):
             return
         now = time.monotonic()
         self.intruder_since = self.intruder_since or now
-        if self.started and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
+        first = self.started and self.intruder_since - self.t_start_wall >= SOLE_SOURCE_GRACE_S
+        if first and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
             return
         topic, node = others[0]
+        if "_UNKNOWN_" in node:
+            # Endpoints are announced before their participant's node names: wait a little
+            # for the name, to say whose graph this is.
+            if now - self.intruder_since < NAME_DISCOVERY_S:
+                return
+            node = "an unnamed node"
         raise NodeFinished(
             1, f"error: {node} also publishes {topic}: another graph shares ROS_DOMAIN_ID "
                f"{self.context.get_domain_id()}; give each graph its own domain "

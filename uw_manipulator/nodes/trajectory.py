@@ -36,7 +36,8 @@ class TrajectoryNode(SchemaNode):
         self.lookahead = self.values["lookahead"]
         self.pub = self.create_publisher(JointTrajectory, REF_TOPIC, DATA_QOS)
         self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS)
-        self.signal_ready_when_connected([self.sub], self.sub.topic_name, publishers=[self.pub])
+        self.signal_ready_when_connected([self.sub], self.sub.topic_name, publishers=[self.pub],
+                                         at_least=[self.values["ready_subscribers"]])
         self.take_over_sim_clock()
         self.watch_single_source(self.sub, "ticks")
         self.follow_plant(self.on_plant_finished)
