@@ -9,17 +9,20 @@ from uw_manipulator.controllers import FSMC, SMC, BoundaryLayerSMC, ComputedTorq
 from uw_manipulator.metrics import summarize
 from uw_manipulator.model import ArmModel
 from uw_manipulator.params import ArmParams, in_air
-from uw_manipulator.simulator import simulate
+from uw_manipulator.simulator import simulate, simulate_compiled
 from uw_manipulator.trajectories import SECTION41, SECTION42
 
 
 @pytest.fixture(scope="module")
 def runs():
+    # The compiled loop (equal to simulate bit for bit: test_simulator), a fifth of the time.
     plant = ArmModel(ArmParams())
     out = {}
     for C in (SMC, FSMC, BoundaryLayerSMC):
-        out[C.name] = summarize(simulate(plant, C(dt=1e-3), SECTION42, dt=1e-3, duration=10))
-    out["smc_fast"] = summarize(simulate(plant, SMC(dt=1e-4), SECTION42, dt=1e-4, duration=10))
+        out[C.name] = summarize(simulate_compiled(plant, C(dt=1e-3), SECTION42, dt=1e-3,
+                                                  duration=10))
+    out["smc_fast"] = summarize(simulate_compiled(plant, SMC(dt=1e-4), SECTION42, dt=1e-4,
+                                                  duration=10))
     return out
 
 

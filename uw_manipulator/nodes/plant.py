@@ -21,6 +21,7 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
 from uw_manipulator import config, names
+from uw_manipulator.bag.logtime import cdr_stamp_ns
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
                                           LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
                                           SOLE_SOURCE_GRACE_S,
@@ -76,6 +77,8 @@ class PlantNode(SchemaNode):
         self.started = False
         self.ready_since = None
         self.intruder_since: float | None = None
+        self.foreign_clock_sub = None
+        self.foreign_clock_ns = -1      # the latest /clock tick another plant was seen to send
         self.t_start_wall = time.monotonic()
         self.next_marker_ns = 0
 
@@ -171,11 +174,12 @@ class PlantNode(SchemaNode):
         """End with exit 1 when another node publishes our /clock or state topic: a second
         graph on the same ROS domain would otherwise be mixed into this one's data.
 
-        Before the first step the plant refuses at once.  A plant that had been stepping for
-        ``SOLE_SOURCE_GRACE_S`` when it saw the other gives that one as long to refuse in turn
-        (a plant started by hand beside a running graph does), so that the graph that was there
-        first survives; one that had only just started (discovery may have shown it the other
-        graph's controller before that graph's plant) is the newcomer, and refuses at once."""
+        Before the first step the plant refuses at once.  A plant already stepping listens to
+        /clock: ticks ahead of its own come from a plant that has run longer, so this one is
+        the newcomer (discovery may have shown it the other graph's controller before that
+        graph's plant) and refuses at once; otherwise it gives the other
+        ``SOLE_SOURCE_GRACE_S`` to refuse in turn, so that the graph that was there first
+        survives."""
         others = []
         for pub in (self.clock_pub, self.state_pub):
             infos = self.get_publishers_info_by_topic(pub.topic_name)
@@ -190,8 +194,10 @@ class PlantNode(SchemaNode):
             return
         now = time.monotonic()
         self.intruder_since = self.intruder_since or now
-        first = self.started and self.intruder_since - self.t_start_wall >= SOLE_SOURCE_GRACE_S
-        if first and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
+        if self.started and self.foreign_clock_sub is None:
+            self.listen_for_a_foreign_clock()
+        newcomer = self.foreign_clock_ns > self.stepper.t_ns
+        if self.started and not newcomer and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
             return
         topic, node = others[0]
         if "_UNKNOWN_" in node:
@@ -204,6 +210,17 @@ class PlantNode(SchemaNode):
             1, f"error: {node} also publishes {topic}: another graph shares ROS_DOMAIN_ID "
                f"{self.context.get_domain_id()}; give each graph its own domain "
                "(uw-manipulator run --domain-id N, or ROS_DOMAIN_ID)")
+
+    def listen_for_a_foreign_clock(self):
+        """Subscribe to /clock (only once another publisher shows: our own ticks would cost a
+        delivery per step) and keep the latest tick ahead of ours, which only another plant can
+        have sent."""
+        def on_clock(data: bytes):
+            tick = cdr_stamp_ns(data)
+            if tick is not None and tick > self.stepper.t_ns:
+                self.foreign_clock_ns = max(self.foreign_clock_ns, tick)
+        self.foreign_clock_sub = self.create_subscription(Clock, self.clock_pub.topic_name,
+                                                          on_clock, 10, raw=True)
 
     def on_diagnostics(self, msg: DiagnosticArray):
         for st in msg.status:
