@@ -35,10 +35,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="uw-startup-") as d:
         for label, extra in (("run --no-bag", ["--no-bag"]), ("run (recorded)", None)):
             firsts, stops, walls = [], [], []
+            # The plant waits for our watch too (one more /joint_states subscriber), or a short
+            # run may be over before the watch is matched.
+            watched = Path(d) / f"watched_{label[:3]}.yaml"
+            watched.write_text("/**/plant:\n  ros__parameters:\n    startup_subscribers: "
+                               f"{2 if extra else 3}\n")
             for k in range(args.repeat):
                 bag = ["--bag", str(Path(d) / f"{label[:3]}{k}")] if extra is None else extra
                 r = run_and_watch(cli("run", "--controller", "fsmc", "--params", paper,
-                                      "--duration", "1", *bag), watch)
+                                      "--params", str(watched), "--duration", "1", *bag),
+                                  watch)
                 if r["rc"] != 0 or r["first_step"] is None:
                     raise RuntimeError(f"{label}: exit {r['rc']}: {r['stderr']}")
                 firsts.append(r["first_step"])

@@ -31,6 +31,13 @@ def test_overlay_is_keyed_by_node_and_holds_the_run_settings(tmp_path):
     assert text["/**/plant"]["ros__parameters"] == plant
 
 
+def test_a_larger_subscriber_count_asked_for_is_kept():
+    assert graphspec.overlay("smc", plant={"startup_subscribers": 3})["plant"][
+        "startup_subscribers"] == 3
+    assert graphspec.overlay("smc", bag="b", plant={"startup_subscribers": 1})["plant"][
+        "startup_subscribers"] == 2
+
+
 def test_without_a_bag_no_recorder_and_one_subscriber():
     ov = graphspec.overlay("smc")
     assert set(ov) == {"plant"} and ov["plant"]["startup_subscribers"] == 1

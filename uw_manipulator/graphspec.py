@@ -45,7 +45,10 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     plant_p = dict(plant or {})
     # Relative ready topics, so that they follow a pushed namespace.
     plant_p["wait_for"] = [f"{n}/{names.READY[2:]}" for n in waited]
-    plant_p["startup_subscribers"] = 2 if bag is not None else 1
+    # At least the graph's own subscribers; more when the parameters ask for more (a user's
+    # Foxglove bridge or probe).
+    plant_p["startup_subscribers"] = max(2 if bag is not None else 1,
+                                         int(plant_p.get("startup_subscribers", 0)))
     if mode:
         plant_p["mode"] = mode
     if duration is not None:

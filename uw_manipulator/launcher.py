@@ -116,6 +116,8 @@ class ForkedProcess:
         self.zygote, self.name = zygote, name
         self._pid: int | None = None
         self.returncode: int | None = None
+        #: Stopped before the zygote had forked it: it never ran, and that is no failure.
+        self.stopped_unborn = False
 
     @property
     def pid(self) -> int | None:
@@ -141,6 +143,7 @@ class ForkedProcess:
         if self.returncode is not None:
             return
         if self._pid is None:            # not forked yet: the zygote takes it with it
+            self.stopped_unborn = True
             self.zygote.popen.send_signal(signal.SIGTERM)
             return
         try:
@@ -206,7 +209,10 @@ class Zygote:
             # The zygote is gone: a node it never reported on did not run.
             for child in self.children.values():
                 if child.returncode is None:
-                    child.returncode = 1 if child._pid is None else -signal.SIGKILL
+                    if child._pid is not None:
+                        child.returncode = -signal.SIGKILL
+                    else:
+                        child.returncode = 0 if child.stopped_unborn else 1
 
 
 @dataclass
@@ -384,6 +390,19 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     env[RUN_DIR_ENV] = str(run_dir.resolve())   # lets tools find the graph's nodes
     graph = Graph(run_dir, env)
     t0 = time.monotonic()
+    plant_overrides = dict(plant_overrides or {})
+    if "startup_subscribers" not in plant_overrides:
+        # The overlay comes last: keep a larger count the parameter files ask for.
+        import yaml
+
+        from uw_manipulator import schema
+
+        try:
+            plant_overrides["startup_subscribers"] = schema.node_params(
+                schema.load_yaml(params), names.PLANT, strict=False,
+                namespace=namespace)["startup_subscribers"]
+        except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
+            pass                # a bad file or value: the plant itself says so, exit 1
     overlay = graphspec.overlay(controller, mode=mode, duration=duration, bag=bag,
                                 plant=plant_overrides, namespace=namespace)
     if namespace.strip("/"):
