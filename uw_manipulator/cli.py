@@ -387,6 +387,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """``uw-manipulator``; exit 130 after Ctrl-C or SIGTERM, whenever it comes."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:       # before a command took the signals over (its imports)
+        print("uw-manipulator: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["node"] and len(argv) > 1 and argv[1] in EXECUTABLES:
         # Everything after EXE is the node's (its own --help included); before any heavy

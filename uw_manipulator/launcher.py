@@ -207,12 +207,13 @@ class Zygote:
                 self.error = event["error"]
         if self.popen.poll() is not None and not chunk and not self._buf:
             # The zygote is gone: a node it never reported on did not run.
+            taken_down = any(c.stopped_unborn for c in self.children.values())
             for child in self.children.values():
                 if child.returncode is None:
                     if child._pid is not None:
                         child.returncode = -signal.SIGKILL
-                    else:
-                        child.returncode = 0 if child.stopped_unborn else 1
+                    else:           # never ran: a failure unless we took the zygote down
+                        child.returncode = 0 if taken_down else 1
 
 
 @dataclass

@@ -99,12 +99,12 @@ def run(exe: str, argv: list[str]) -> int:
     that ran ends the process with its exit code (``--help`` returns 0)."""
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    if wants_help(argv):
-        from uw_manipulator.schema import node_help
-        sys.stdout.write(node_help(exe))
-        return 0
-    use_fastdds_profile()
     try:
+        if wants_help(argv):
+            from uw_manipulator.schema import node_help
+            sys.stdout.write(node_help(exe))
+            return 0
+        use_fastdds_profile()
         module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
         code = module.main(args=[exe, *argv])
     except SystemExit as exc:          # a stop signal during the imports (_stop)

@@ -69,6 +69,9 @@ def child(request: dict) -> None:
     from uw_manipulator.nodes import _boot
 
     try:
+        # A stop from now on ends the child with exit 0, as one in the node's imports does.
+        signal.signal(signal.SIGINT, _boot._stop)
+        signal.signal(signal.SIGTERM, _boot._stop)
         _die_with_parent()
         if request.get("session"):
             os.setsid()                 # a process group of its own, to be ended by its id
@@ -80,9 +83,10 @@ def child(request: dict) -> None:
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.close(null)
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
         sys.argv = [request["exe"], *request["argv"]]
         _boot.run(request["exe"], list(request["argv"]))
+    except SystemExit as exc:      # a stop signal before _boot.run took it (exit 0)
+        _boot.end_process(exc.code if isinstance(exc.code, int) else 0)
     except BaseException:          # anything, before or after the node: end this process
         import traceback
         traceback.print_exc()
