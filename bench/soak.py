@@ -68,8 +68,11 @@ def main(argv=None) -> int:
             r.update(kind=kind, controller=ctrl, lost=lost,
                      states_in_bag=counts.get("/joint_states"), guard=guard_fired(logs))
             ok_rc = 0 if kind == "run" else 130
+            # A run interrupted before its recorder opened the bag has none, rightly; a bag
+            # that exists must have lost nothing.
+            no_bag_yet = kind == "sigint" and lost is None
             r["ok"] = (r["rc"] == ok_rc and not r["left_behind"] and not r["guard"]
-                       and lost == 0)
+                       and (lost == 0 or no_bag_yet))
             if kind == "run":
                 r["ok"] = r["ok"] and counts.get("/joint_states") == round(args.duration /
                                                                              1e-3)
