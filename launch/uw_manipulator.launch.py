@@ -43,7 +43,8 @@ def plan(args: dict) -> list[tuple[str, str, str, list[str]]]:
     record = _truthy(args["record"])
     namespace = args["namespace"] or "/"
     overlay = graphspec.overlay(controller, mode=mode or None, duration=duration,
-                                bag=args["bag"] if record else None, namespace=namespace)
+                                bag=args["bag"] if record else None, namespace=namespace,
+                                params=[args["params_file"]])
     overlay_file = str(graphspec.write_overlay(
         os.path.join(tempfile.mkdtemp(prefix="uw_manipulator_launch_"), "overrides.yaml"),
         overlay))

@@ -38,6 +38,18 @@ def test_a_larger_subscriber_count_asked_for_is_kept():
         "startup_subscribers"] == 2
 
 
+def test_larger_counts_in_the_parameter_files_are_kept(tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text("/**/plant:\n  ros__parameters:\n    startup_subscribers: 4\n"
+                 "/**/trajectory:\n  ros__parameters:\n    ready_subscribers: 3\n")
+    ov = graphspec.overlay("fsmc", bag="b", params=[f])
+    assert ov["plant"]["startup_subscribers"] == 4
+    assert ov["trajectory"]["ready_subscribers"] == 3
+    assert ov["fsmc_controller"]["ready_subscribers"] == 2
+    assert graphspec.overlay("fsmc", params=[tmp_path / "missing.yaml"])["plant"][
+        "startup_subscribers"] == 1
+
+
 def test_without_a_bag_no_recorder_and_one_subscriber():
     ov = graphspec.overlay("smc")
     assert set(ov) == {"plant"} and ov["plant"]["startup_subscribers"] == 1

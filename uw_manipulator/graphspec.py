@@ -30,25 +30,51 @@ def graph_nodes(controller: str, record: bool) -> list[tuple[str, str]]:
     return nodes
 
 
+def _counts_asked_for(params, namespace: str):
+    """``(node, name) -> value`` in the parameter files ``params``, read once (0 where they
+    cannot be read: the node itself then reports the bad file or value, with exit 1)."""
+    from uw_manipulator import schema
+
+    try:
+        files = schema.load_yaml(params) if params else None
+    except (OSError, AttributeError, yaml.YAMLError):
+        files = None
+
+    def asked(node: str, name: str) -> int:
+        if files is None:
+            return 0
+        try:
+            return int(schema.node_params(files, node, strict=False,
+                                          namespace=namespace)[name])
+        except (ValueError, TypeError):
+            return 0
+    return asked
+
+
 def overlay(controller: str, *, mode: str | None = None, duration: float | None = None,
             bag: str | Path | None = None, plant: dict | None = None,
-            namespace: str = "/") -> dict[str, dict]:
-    """Per-run parameters ``{node: {name: value}}`` of a graph with ``controller``.
+            namespace: str = "/", params=()) -> dict[str, dict]:
+    """Per-run parameters ``{node: {name: value}}`` of a graph with ``controller`` that runs
+    with the parameter files ``params``.
 
     The plant waits for the ready flags of the other nodes (the lockstep start-up handshake)
     and, when recording (``bag`` given), for a second ``joint_states`` subscriber, and the
     trajectory and controller for a second subscriber of their outputs; the recorder
-    subscribes at once to every topic the graph publishes.
+    subscribes at once to every topic the graph publishes.  The overlay is read last, so a
+    larger count that ``plant`` or ``params`` ask for (a user's Foxglove bridge or probe) is
+    kept.
     """
     ctrl = names.CONTROLLERS[controller]
     waited = [names.TRAJECTORY, ctrl] + ([names.RECORDER] if bag is not None else [])
     plant_p = dict(plant or {})
+    asked = _counts_asked_for(params, namespace)
+
+    def at_least(node: str, name: str, n: int, given: dict) -> int:
+        return max(n, int(given.get(name, 0)) or asked(node, name))
     # Relative ready topics, so that they follow a pushed namespace.
     plant_p["wait_for"] = [f"{n}/{names.READY[2:]}" for n in waited]
-    # At least the graph's own subscribers; more when the parameters ask for more (a user's
-    # Foxglove bridge or probe).
-    plant_p["startup_subscribers"] = max(2 if bag is not None else 1,
-                                         int(plant_p.get("startup_subscribers", 0)))
+    plant_p["startup_subscribers"] = at_least(names.PLANT, "startup_subscribers",
+                                              2 if bag is not None else 1, plant_p)
     if mode:
         plant_p["mode"] = mode
     if duration is not None:
@@ -57,8 +83,8 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     if bag is not None:
         # The trajectory's reference and the controller's command reach the recorder too
         # before they report ready.
-        out[names.TRAJECTORY] = {"ready_subscribers": 2}
-        out[ctrl] = {"ready_subscribers": 2}
+        for node in (names.TRAJECTORY, ctrl):
+            out[node] = {"ready_subscribers": at_least(node, "ready_subscribers", 2, {})}
         out[names.RECORDER] = {
             "bag": str(bag),
             "subscribe_at_start": names.topic_type_list(names.graph_topics(controller,

@@ -116,8 +116,6 @@ class ForkedProcess:
         self.zygote, self.name = zygote, name
         self._pid: int | None = None
         self.returncode: int | None = None
-        #: Stopped before the zygote had forked it: it never ran, and that is no failure.
-        self.stopped_unborn = False
 
     @property
     def pid(self) -> int | None:
@@ -143,7 +141,7 @@ class ForkedProcess:
         if self.returncode is not None:
             return
         if self._pid is None:            # not forked yet: the zygote takes it with it
-            self.stopped_unborn = True
+            self.zygote.taken_down = True
             self.zygote.popen.send_signal(signal.SIGTERM)
             return
         try:
@@ -169,6 +167,9 @@ class Zygote:
         self.children: dict[str, ForkedProcess] = {}
         self._buf = b""
         self.error = ""
+        #: We ended it to stop nodes it had not forked yet: those never ran, and that is no
+        #: failure.
+        self.taken_down = False
 
     def request(self, name: str, exe: str, argv, log: Path, env: dict | None = None,
                 session: bool = False) -> ForkedProcess:
@@ -207,13 +208,12 @@ class Zygote:
                 self.error = event["error"]
         if self.popen.poll() is not None and not chunk and not self._buf:
             # The zygote is gone: a node it never reported on did not run.
-            taken_down = any(c.stopped_unborn for c in self.children.values())
             for child in self.children.values():
                 if child.returncode is None:
                     if child._pid is not None:
                         child.returncode = -signal.SIGKILL
                     else:           # never ran: a failure unless we took the zygote down
-                        child.returncode = 0 if taken_down else 1
+                        child.returncode = 0 if self.taken_down else 1
 
 
 @dataclass
@@ -391,21 +391,8 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     env[RUN_DIR_ENV] = str(run_dir.resolve())   # lets tools find the graph's nodes
     graph = Graph(run_dir, env)
     t0 = time.monotonic()
-    plant_overrides = dict(plant_overrides or {})
-    if "startup_subscribers" not in plant_overrides:
-        # The overlay comes last: keep a larger count the parameter files ask for.
-        import yaml
-
-        from uw_manipulator import schema
-
-        try:
-            plant_overrides["startup_subscribers"] = schema.node_params(
-                schema.load_yaml(params), names.PLANT, strict=False,
-                namespace=namespace)["startup_subscribers"]
-        except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
-            pass                # a bad file or value: the plant itself says so, exit 1
     overlay = graphspec.overlay(controller, mode=mode, duration=duration, bag=bag,
-                                plant=plant_overrides, namespace=namespace)
+                                plant=plant_overrides, namespace=namespace, params=params)
     if namespace.strip("/"):
         files += ["-r", f"__ns:=/{namespace.strip('/')}"]
     overlay_file = graphspec.write_overlay(run_dir / "run_overrides.yaml", overlay)
