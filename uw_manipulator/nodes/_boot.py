@@ -78,6 +78,11 @@ def _stop(signum, frame):
     raise SystemExit(0)
 
 
+def exit_code(exc: SystemExit) -> int:
+    """The process exit code a ``SystemExit`` stands for (``_stop``'s: 0)."""
+    return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+
+
 def wants_help(argv: list[str]) -> bool:
     """``-h``/``--help`` before any ``--ros-args`` (after it, the arguments are ROS's)."""
     head = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
@@ -108,7 +113,7 @@ def run(exe: str, argv: list[str]) -> int:
         module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
         code = module.main(args=[exe, *argv])
     except SystemExit as exc:          # a stop signal during the imports (_stop)
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        code = exit_code(exc)
     end_process(code)
 
 

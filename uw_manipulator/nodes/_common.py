@@ -92,6 +92,11 @@ def _from_ros(value):
     return list(value) if isinstance(value, tuple) else value
 
 
+def publisher_node(info) -> str:
+    """The full name (``/ns/node``) of the node behind a ``TopicEndpointInfo``."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
 class SchemaNode(Node):
     """A node whose parameters come from :data:`uw_manipulator.schema.SCHEMAS`.
 
@@ -236,7 +241,7 @@ class SchemaNode(Node):
             if not since:
                 since.append(time.monotonic())
             if time.monotonic() - since[0] >= SOLE_SOURCE_GRACE_S:
-                nodes = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos})
+                nodes = sorted({publisher_node(i) for i in infos})
                 raise NodeFinished(
                     1, f"error: {what} from {len(infos)} publishers on {sub.topic_name} "
                        f"({', '.join(nodes)}): another graph shares ROS_DOMAIN_ID "

@@ -86,7 +86,7 @@ def child(request: dict) -> None:
         sys.argv = [request["exe"], *request["argv"]]
         _boot.run(request["exe"], list(request["argv"]))
     except SystemExit as exc:      # a stop signal before _boot.run took it (exit 0)
-        _boot.end_process(exc.code if isinstance(exc.code, int) else 0)
+        _boot.end_process(_boot.exit_code(exc))
     except BaseException:          # anything, before or after the node: end this process
         import traceback
         traceback.print_exc()

@@ -26,7 +26,8 @@ from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOIN
                                           LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
                                           SOLE_SOURCE_GRACE_S,
                                           STATE_TOPIC, NodeFinished,
-                                          SchemaNode, StartupError, run_node)
+                                          SchemaNode, StartupError, publisher_node,
+                                          run_node)
 from uw_manipulator.simtime import set_stamp, steps_for
 from uw_manipulator.simulator import PlantStepper
 
@@ -185,7 +186,7 @@ class PlantNode(SchemaNode):
             infos = self.get_publishers_info_by_topic(pub.topic_name)
             if len(infos) > 1:          # ours and another (which may have our very name)
                 me = f"{self.get_namespace().rstrip('/')}/{self.get_name()}"
-                nodes = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+                nodes = [publisher_node(i) for i in infos]
                 if me in nodes:
                     nodes.remove(me)
                 others.append((pub.topic_name, nodes[0] if nodes else "another node"))

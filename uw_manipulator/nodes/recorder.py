@@ -37,7 +37,7 @@ from uw_manipulator.bag.loss import SequenceTracker
 from uw_manipulator.bag.schema import qos_yaml
 from uw_manipulator.bag.writer import BagWriter
 from uw_manipulator.nodes._common import (LATCHED_QOS, NodeFinished, SchemaNode, StartupError,
-                                          run_node)
+                                          publisher_node, run_node)
 from uw_manipulator.nodes._spin import take_all
 from uw_manipulator.simtime import set_stamp
 
@@ -129,8 +129,7 @@ class RecorderNode(SchemaNode):
                 if topic in self._sole_topics:
                     # Names, one per writer (two plants may both be called /plant); the most
                     # writers seen, and their names once discovery has told them.
-                    now = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                                 for i in infos)
+                    now = sorted(publisher_node(i) for i in infos)
                     if len(now) > len(known.sources) or (
                             len(now) == len(known.sources)
                             and any("_UNKNOWN_" in n for n in known.sources)):
