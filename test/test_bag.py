@@ -178,7 +178,7 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     # The plant waits for the probe too (controller, recorder, probe): a 0.3 s run may be over
     # before a late subscriber is matched.
     procs = hand_made_graph(graph, tmp_path, duration=0.3, bag=bag,
-                            plant=("-p", "startup_subscribers:=3"))
+                            plant_params={"startup_subscribers": 3})
     probe.wait_for_messages("/joint_states", JointState)
     procs["recorder"].signal(signal.SIGSTOP)
     try:

@@ -43,16 +43,16 @@ def assert_equal_runs(got, want):
         np.testing.assert_array_equal(got.internals[name], want.internals[name], err_msg=name)
 
 
-def hand_made_graph(graph, tmp_path, kind="fsmc", duration=0.3, bag=None, plant=()):
+def hand_made_graph(graph, tmp_path, kind="fsmc", duration=0.3, bag=None, plant_params=None):
     """Trajectory, controller, plant (and recorder) started one by one, as a user would with
-    ``ros2 run``, with the per-run overlay ``uw-manipulator run`` writes."""
-    ov = graphspec.overlay(kind, duration=duration, bag=bag)
+    ``ros2 run``, with the per-run overlay ``uw-manipulator run`` writes (``plant_params`` in
+    it: rcl gives that node-specific section precedence over ``-p``)."""
+    ov = graphspec.overlay(kind, duration=duration, bag=bag, plant=plant_params)
     overlay = graphspec.write_overlay(tmp_path / f"overlay_{len(graph.procs)}.yaml", ov)
     procs = {}
     for name, exe in graphspec.graph_nodes(kind, record=bag is not None):
         own = ["--params-file", str(overlay)] if name in ov else []
-        extra = list(plant) if name == "plant" else []
-        procs[name] = graph.node(exe, "--params-file", PAPER, *own, *extra)
+        procs[name] = graph.node(exe, "--params-file", PAPER, *own)
     return procs
 
 
