@@ -103,6 +103,7 @@ BURST = """
 import sys, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from rclpy.serialization import serialize_message
+from rclpy.duration import Duration
 from std_msgs.msg import Float64MultiArray
 n = int(sys.argv[1])
 rclpy.init()
@@ -113,13 +114,17 @@ pub = node.create_publisher(Float64MultiArray, '/burst', qos)
 data = serialize_message(Float64MultiArray(data=[0.5] * 16))
 while pub.get_subscription_count() < 1:
     rclpy.spin_once(node, timeout_sec=0.01)
+# One sample acknowledged before the freeze: the recorder's reference for the gaps that follow
+# (without it every overwritten sample would be 'missed before the first', not lost).
+pub.publish(data)
+if not pub.wait_for_all_acked(Duration(seconds=30)):
+    sys.exit(3)
 sys.stdout.write('matched\\n'); sys.stdout.flush()
 sys.stdin.readline()                      # the test has frozen the recorder
-for _ in range(n):
+for _ in range(n - 1):
     pub.publish(data)
 sys.stdout.write('sent\\n'); sys.stdout.flush()
 sys.stdin.readline()                      # the recorder runs again
-from rclpy.duration import Duration
 pub.wait_for_all_acked(Duration(seconds=30))
 node.destroy_node(); rclpy.shutdown()
 """
@@ -158,7 +163,7 @@ def test_a_forced_loss_is_counted_and_reported(graph, tmp_path):
     recorded = sum(1 for _ in iter_messages(bag, ["/burst"]))
     custom = read_metadata(bag)["custom_data"]
     lost = json.loads(custom["lost_messages"])["/burst"]
-    # The first samples, too, may have been overwritten before the first one reached us.
+    # The first sample was acknowledged before the freeze, so every gap is after a reference.
     early = json.loads(custom.get("missed_before_first", "{}")).get("/burst", 0)
-    assert lost > 0 and recorded + lost + early == n, (recorded, lost, early)
+    assert early == 0 and lost > 0 and recorded + lost == n, (recorded, lost, early)
     assert f"{lost} lost" in rec.text()
