@@ -87,25 +87,27 @@ def test_membership_functions_are_skfuzzys_to_the_bit(points, sigma):
                                             sigma_output=0.004),   # sets underflow to 0
                                   FuzzySpec(universe_points=1001, sigma_output=0.05)])
 def test_bisected_crossings_give_the_scan_bits(rng, spec):
-    """Crossings found by bisection on the sets' monotone runs, grid-point maxima cut short by
-    the sets' order, and numpy's interpolation done without its per-call arrays, give exactly
-    what testing every segment and every set gives."""
+    """Crossings found by bisection on the sets' monotone runs give exactly what testing every
+    segment of every set gives, and numpy's interpolation done without its per-call arrays (its
+    segment guessed on the even grid) numpy's own."""
     from uw_manipulator import _kernels as K
 
     eng = FuzzyEngine(spec)
-    U, MS, MD, MO, SL, RUNS, ORDER, table = eng.kernel_args()[:8]
+    U, MS, MD, MO, SL, RUNS, W, table = eng.kernel_args()[:8]
     assert RUNS.shape[1] == 2     # Gaussians: up, then down
     grid = np.linspace(-1.0, 1.0, 201)
     X = np.concatenate([rng.uniform(-1.3, 1.3, (1500, 2)), rng.normal(0.0, 0.05, (500, 2)),
                         rng.choice(grid, (200, 2)), [[np.nan, 0.1], [0.0, 0.0]]])
     for x, y in X:
-        fast = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, x, y)
-        scan = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS[:, :0], ORDER[:0], table, x, y)
+        fast = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS, W, table, x, y)
+        scan = K.fuzzy_eval(U, MS, MD, MO, SL, RUNS[:, :0], W, table, x, y)
         assert np.float64(fast).tobytes() == np.float64(scan).tobytes(), (x, y)
         if np.isfinite(x):
             mu = [np.interp(min(max(x, -1.0), 1.0), U, f) for f in MS]
             j = K._segment(U, min(max(x, -1.0), 1.0))
-            assert [K._interp(U, f, min(max(x, -1.0), 1.0), j) for f in MS] == mu
+            out = np.empty(len(MS))
+            K._fuzzify(U, MS, min(max(x, -1.0), 1.0), j, out)
+            assert out.tolist() == mu
 
 
 def test_monotone_runs():
@@ -115,3 +117,28 @@ def test_monotone_runs():
     assert runs[0].tolist() == [[0, 3, 1], [3, 6, -1]]
     assert runs[1].tolist() == [[0, 6, -1], [0, 0, 0]]
     assert runs[2].tolist() == [[0, 6, 0], [0, 0, 0]]
+
+
+def test_segment_is_numpys_on_uneven_grids(rng):
+    """The segment guessed as if the grid were even and walked to the right one is the index
+    np.interp interpolates from, on any increasing grid."""
+    from uw_manipulator import _kernels as K
+
+    for n in (2, 3, 17, 201):
+        xp = np.cumsum(rng.uniform(0.01, 1.0, n)) * rng.choice([1.0, 1e-3])
+        X = np.concatenate([rng.uniform(xp[0], xp[-1], 300), xp, [xp[-1]]])
+        for x in X:
+            assert K._segment(xp, x) == min(np.searchsorted(xp, x, "right") - 1, n - 1), (xp, x)
+
+
+def test_centroid_weights_integrate_piecewise_linear_memberships(rng):
+    """W[0]·y and W[1]·y are 6 ∫ x y dx and 2 ∫ y dx of the membership linear between the
+    points (checked against a fine trapezoid rule)."""
+    for u in (np.linspace(-1.0, 1.0, 201), np.sort(rng.uniform(-1.0, 1.0, 30))):
+        y = rng.uniform(0.0, 1.0, len(u))
+        W = FuzzyEngine.centroid_weights(u)
+        fine = np.linspace(u[0], u[-1], 400_001)
+        yf = np.interp(fine, u, y)
+        np.testing.assert_allclose(W[0] @ y, 6 * np.trapezoid(fine * yf, fine), rtol=0,
+                                   atol=1e-8)
+        np.testing.assert_allclose(W[1] @ y, 2 * np.trapezoid(yf, fine), rtol=0, atol=1e-8)

@@ -141,13 +141,17 @@ def _digest(res, rows=None):
 # sha256 of the columns of `uw-manipulator simulate --out` (paper.yaml, 10 s; paper.yaml
 # fast.yaml, the first 2 s) written at commit 4f6f44f, before the trajectories, the fuzzy
 # engine and `simulate` itself moved to compiled kernels: the results must not move by a bit.
+# FSMC's two moved once, on purpose, when the fuzzy centroid became a weighted sum over the
+# grid plus the split segments instead of a piece-by-piece walk (other rounding: over the whole
+# paper.yaml and fast.yaml runs θ within 9e-16 rad and τ within 6e-12 N·m of the old;
+# test_fuzzy holds the engine to scikit-fuzzy).
 REFERENCE = {
     ("smc", ()): "171fde2764b202d53bb43bec53ceb2123bd7e1065a59cf87f718a46e4582acef",
-    ("fsmc", ()): "bcdc6efbd7ddfd524d6be9cfd14337bbd939061aa14d2b2e9567fd12b5b1ecfc",
+    ("fsmc", ()): "471d9159e9111c661c2d751db5af108271ac2f8b0ac092ec406060c560aa35e1",
     ("bsmc", ()): "71cf81e556f66f373e0c01621592fc655974f621600352e12a5477f2dc8dca6b",
     ("ctpd", ()): "531ca1a74d61206b685952cb2b3bfb196b196e540fa3ca4a0ed79f600a47219d",
     ("smc", ("fast.yaml",)): "e9ec868c977092b2d6f2251b9238312d56322061cb24dd3801b9ec966f18ad81",
-    ("fsmc", ("fast.yaml",)): "b9efe48ed77e873396cf44d9a4f024788a32386ffa40e88518051b51aa82e5b9",
+    ("fsmc", ("fast.yaml",)): "5e231afb8ccb68a25b2cac458d6ececd892c974c98fe7119590af71ea89bcc5f",
     ("bsmc", ("fast.yaml",)): "17457804480411ee7f5f41ada19a1382e7ce22e13da43bc23c5b100ac60917d8",
     ("ctpd", ("fast.yaml",)): "31c793129f66171c454d39f0d547339b4c8e0d1e7c6574991bf3a292af5662ff",
 }

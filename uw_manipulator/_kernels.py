@@ -27,10 +27,17 @@ from uw_manipulator import _numba_cache
 
 _numba_cache.configure()     # before the decorators below choose where to cache
 
+# Every kernel: cached, and with numpy's error model.  Python's would test every division for
+# zero to raise ZeroDivisionError; that check makes a small kernel a call that cannot be
+# inlined (the fuzzy engine's interpolation cost ten times its arithmetic with it).  No valid
+# input divides by zero: gains, periods and widths are validated > 0, the mass matrix is
+# positive definite.
+_JIT = dict(cache=True, error_model="numpy")
+
 N_PACKED = 12
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def drag_integrals(a, b, length):
     """Exact ``I0 = ∫₀ᴸ u|u| dx`` and ``I1 = ∫₀ᴸ u|u| x dx`` for ``u = a + b x``.
 
@@ -63,7 +70,7 @@ def drag_integrals(a, b, length):
     return i0, i1
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def mass_terms(P, q2):
     """Rigid and added-mass inertia entries (M11, M12, M22) in kg·m²."""
     l1 = P[0]
@@ -82,7 +89,7 @@ def mass_terms(P, q2):
     return r11 + a11, r12 + a12, r22 + a22
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def velocity_terms(P, q2, d1, d2):
     """Coriolis/centripetal vector c = c_rigid + c_added (N·m)."""
     l1 = P[0]
@@ -97,7 +104,7 @@ def velocity_terms(P, q2, d1, d2):
     return c1, cc2
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def gravity_terms(P, q1, q2):
     """Net-weight (gravity minus buoyancy) torques G (N·m)."""
     c1 = math.cos(q1)
@@ -106,7 +113,7 @@ def gravity_terms(P, q1, q2):
     return (P[8] + P[9]) * P[0] * c1 + g2, g2
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def drag_terms(P, q1, q2, d1, d2):
     """Morison drag torques τ_w (N·m), exact along both links, with uniform current."""
     k1 = P[6]
@@ -131,7 +138,7 @@ def drag_terms(P, q1, q2, d1, d2):
     return k1 * j1 + k2 * (l1 * c2 * i0 + i1), k2 * i1
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def disturbance(D, t):
     """External torque τ_d(t) = Σ a·sin(ω t + φ) per joint; rows of D are (joint, a, ω, φ)."""
     t1 = 0.0
@@ -145,7 +152,7 @@ def disturbance(D, t):
     return t1, t2
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def accel(P, D, t, q1, q2, d1, d2, tau1, tau2):
     """Forward dynamics: θ̈ (rad/s²) from M θ̈ + c + G + τ_w + τ_d = τ."""
     m11, m12, m22 = mass_terms(P, q2)
@@ -159,7 +166,7 @@ def accel(P, D, t, q1, q2, d1, d2, tau1, tau2):
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def inverse(P, q1, q2, d1, d2, a1, a2):
     """Inverse dynamics without disturbance: τ = M θ̈ + c + G + τ_w (N·m)."""
     m11, m12, m22 = mass_terms(P, q2)
@@ -169,7 +176,7 @@ def inverse(P, q1, q2, d1, d2, a1, a2):
     return m11 * a1 + m12 * a2 + c1 + g1 + w1, m12 * a1 + m22 * a2 + c2 + g2 + w2
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def integrate(P, D, x, tau1, tau2, t0, h, n):
     """Advance the state ``x = [θ1, θ2, θ̇1, θ̇2]`` in place by ``n`` RK4 steps of ``h`` seconds
     under a constant (zero-order-hold) torque."""
@@ -206,65 +213,89 @@ def integrate(P, D, x, tau1, tau2, t0, h, n):
 # ---------------------------------------------------------------------------------------------
 # Fuzzy inference: a faithful, allocation-light copy of scikit-fuzzy's Mamdani pipeline
 # (interpolated fuzzification, min AND, max accumulation, clip implication with the cut points
-# inserted into the output universe, piecewise-exact centroid).
+# inserted into the output universe, exact centroid of the piecewise-linear result).
 # ---------------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(**_JIT)
 def _segment(xp, x):
     """The ``j`` with ``xp[j] <= x < xp[j+1]`` (``len(xp) - 1`` at the last point) for ``x``
-    inside the strictly increasing ``xp``: the index numpy's ``interp`` interpolates from."""
-    lo = 0
+    inside the strictly increasing ``xp``: the index numpy's ``interp`` interpolates from.
+
+    Guessed as if ``xp`` were evenly spaced (the universe is) and corrected by walking, so the
+    answer is the defining one for any increasing ``xp``.
+    """
     hi = xp.shape[0] - 1
     if x >= xp[hi]:
         return hi
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if x >= xp[mid]:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    j = int((x - xp[0]) / (xp[hi] - xp[0]) * hi)
+    j = min(max(j, 0), hi - 1)
+    while j > 0 and x < xp[j]:
+        j -= 1
+    while j < hi - 1 and x >= xp[j + 1]:
+        j += 1
+    return j
 
 
-@njit(cache=True)
-def _interp(xp, fp, x, j):
-    """``np.interp(x, xp, fp)`` for one ``x`` inside ``xp`` whose segment ``j`` is known: the
-    operations of numba's (and numpy's) implementation, without its array set-up per call."""
+@njit(**_JIT)
+def _fuzzify(xp, F, x, j, out):
+    """``out[k] = np.interp(x, xp, F[k])`` for every row of ``F``, for one ``x`` inside ``xp``
+    whose segment ``j`` is known: the operations of numba's (and numpy's) implementation,
+    without its array set-up per call.  The tests that depend on ``x`` alone are made once for
+    all rows (as branches inside a per-row call they cost ten times the arithmetic)."""
     if x != x:
-        return x
+        for k in range(F.shape[0]):
+            out[k] = x
+        return
     if j == xp.shape[0] - 1 or xp[j] == x:
-        return fp[j]
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    r = slope * (x - xp[j]) + fp[j]
-    if r != r:
-        r = slope * (x - xp[j + 1]) + fp[j + 1]
-        if r != r and fp[j] == fp[j + 1]:
-            r = fp[j]
-    return r
+        for k in range(F.shape[0]):
+            out[k] = F[k, j]
+        return
+    x0 = xp[j]
+    x1 = xp[j + 1]
+    dx = x1 - x0
+    for k in range(F.shape[0]):
+        f0 = F[k, j]
+        f1 = F[k, j + 1]
+        slope = (f1 - f0) / dx
+        r = slope * (x - x0) + f0
+        if r != r:
+            r = slope * (x - x1) + f1
+            if r != r and f0 == f1:
+                r = f0
+        out[k] = r
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def _aggregate_at(MO, SL, cut, i, x0, x):
     """Aggregated output membership at ``x`` inside grid segment ``i`` starting at ``x0``
     (np.interp's formula; ``SL[k, i]`` is its slope ``(MO[k, i+1] - MO[k, i]) / (U[i+1] - U[i])``,
     computed once by the engine with the same operations)."""
     v = 0.0
     for k in range(MO.shape[0]):
-        f0 = MO[k, i]
-        up = SL[k, i] * (x - x0) + f0
-        m = min(cut[k], up)
-        if m > v:
-            v = m
+        c = cut[k]
+        if c > 0.0:     # min(0, up) never raises v above 0
+            up = SL[k, i] * (x - x0) + MO[k, i]
+            m = min(c, up)
+            if m > v:
+                v = m
     return v
 
 
-@njit(cache=True)
+@njit(**_JIT)
+def _piece(x1, x2, y1, y2):
+    """6 × first moment and 2 × area of the linear piece from (x1, y1) to (x2, y2): the exact
+    integrals of x·y and y, without a division."""
+    dx = x2 - x1
+    return dx * (x1 * (2.0 * y1 + y2) + x2 * (y1 + 2.0 * y2)), dx * (y1 + y2)
+
+
+@njit(**_JIT)
 def _above(f, c):
     # skfuzzy's side test of a sample against the cut c (a zero cut tests f > 0)
     return f > 0.0 if c == 0.0 else f >= c
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def _crossing(U, MO, k, i, c):
     """Where set ``k``, sampled on segment ``i``, crosses the cut ``c`` (skfuzzy's formula)."""
     f0 = MO[k, i]
@@ -272,76 +303,74 @@ def _crossing(U, MO, k, i, c):
     return min(max(p, U[i]), U[i + 1])
 
 
-@njit(cache=True)
-def _all_crossings(U, MO, RUNS, cut, seg, pts):
-    """Every cut crossing of the universe, sorted by (segment, position) into ``seg``/``pts``;
-    returns their number.  ``RUNS[k, r] = (first, last, _)`` are index ranges on which set ``k``
-    is monotone, so the side test changes at most once per run: found by bisection instead of
-    testing every segment.  Within a segment crossings keep the order of ``k``, as the scan has.
-    """
+@njit(**_JIT)
+def _insert_crossing(seg, pts, m, i, p):
+    """Insert crossing ``p`` of segment ``i`` into the first ``m`` entries, kept sorted by
+    (segment, position); equal keys keep their arrival order, as the scan has."""
+    j = m
+    while j > 0 and (seg[j - 1] > i or (seg[j - 1] == i and pts[j - 1] > p)):
+        seg[j] = seg[j - 1]
+        pts[j] = pts[j - 1]
+        j -= 1
+    seg[j] = i
+    pts[j] = p
+
+
+@njit(**_JIT)
+def _scan_crossings(U, MO, cut, seg, pts):
+    """Every cut crossing of the universe found by testing every segment of every set (the
+    reference for :func:`_run_crossings`), sorted likewise; returns their number."""
     m = 0
-    for k in range(MO.shape[0]):
-        c = cut[k]
-        for r in range(RUNS.shape[1]):
-            lo = RUNS[k, r, 0]
-            hi = RUNS[k, r, 1]
-            side = _above(MO[k, lo], c)
-            if hi <= lo or _above(MO[k, hi], c) == side:
-                continue
-            while hi - lo > 1:
-                mid = (lo + hi) // 2
-                if _above(MO[k, mid], c) == side:
-                    lo = mid
-                else:
-                    hi = mid
-            p = _crossing(U, MO, k, lo, c)
-            j = m
-            while j > 0 and (seg[j - 1] > lo or (seg[j - 1] == lo and pts[j - 1] > p)):
-                seg[j] = seg[j - 1]
-                pts[j] = pts[j - 1]
-                j -= 1
-            seg[j] = lo
-            pts[j] = p
-            m += 1
+    for i in range(U.shape[0] - 1):
+        for k in range(MO.shape[0]):
+            c = cut[k]
+            if _above(MO[k, i], c) != _above(MO[k, i + 1], c):
+                _insert_crossing(seg, pts, m, i, _crossing(U, MO, k, i, c))
+                m += 1
     return m
 
 
-@njit(cache=True)
-def _centroid_piece(x1, x2, y1, y2):
-    """Moment·area and area of one linear piece (skfuzzy's centroid, term by term)."""
-    if (y1 == 0.0 and y2 == 0.0) or x1 == x2:
-        return 0.0, 0.0
-    if y1 == y2:
-        mom = 0.5 * (x1 + x2)
-        area = (x2 - x1) * y1
-    elif y1 == 0.0:
-        mom = 2.0 / 3.0 * (x2 - x1) + x1
-        area = 0.5 * (x2 - x1) * y2
-    elif y2 == 0.0:
-        mom = 1.0 / 3.0 * (x2 - x1) + x1
-        area = 0.5 * (x2 - x1) * y1
-    else:
-        mom = (2.0 / 3.0 * (x2 - x1) * (y2 + 0.5 * y1)) / (y1 + y2) + x1
-        area = 0.5 * (x2 - x1) * (y1 + y2)
-    return mom * area, area
+@njit(**_JIT)
+def _run_crossings(U, MO, RUNS, k, c, seg, pts, m):
+    """Add set ``k``'s crossings of the cut ``c`` to the ``m`` sorted ones in ``seg``/``pts``;
+    returns their new number.  ``RUNS[k, r] = (first, last, _)`` are index ranges on which the
+    set is monotone, so the side test changes at most once per run: found by bisection instead
+    of testing every segment."""
+    for r in range(RUNS.shape[1]):
+        lo = RUNS[k, r, 0]
+        hi = RUNS[k, r, 1]
+        side = _above(MO[k, lo], c)
+        if hi <= lo or _above(MO[k, hi], c) == side:
+            continue
+        while hi - lo > 1:
+            # written as selects, not branches: the CPU cannot predict which half it is
+            mid = (lo + hi) // 2
+            same = _above(MO[k, mid], c) == side
+            lo = mid if same else lo
+            hi = hi if same else mid
+        _insert_crossing(seg, pts, m, lo, _crossing(U, MO, k, lo, c))
+        m += 1
+    return m
 
 
-@njit(cache=True)
-def fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, x, y):
+@njit(**_JIT)
+def fuzzy_eval(U, MS, MD, MO, SL, RUNS, W, table, x, y):
     """Crisp Mamdani output for normalised inputs ``x`` (s) and ``y`` (ṡ), both clipped to U.
 
     ``MS``, ``MD``, ``MO`` are (n_sets, len(U)) sampled membership functions of the two inputs
     and the output; ``table[i, j]`` is the output set for s-set ``i`` and ṡ-set ``j``.  ``SL``
-    holds the output sets' segment slopes, ``RUNS`` their monotone index ranges and
-    ``ORDER[i]`` the sets by decreasing value at grid point ``i``
-    (:class:`uw_manipulator.fuzzy.FuzzyEngine` makes them); with no runs (``RUNS.shape[1] ==
-    0``) every segment is tested for crossings instead, and with no order (``ORDER.shape[0] ==
-    0``) every set enters each grid point's maximum: the same result.
+    holds the output sets' segment slopes, ``RUNS`` their monotone index ranges and ``W`` the
+    centroid weights of the grid points (:class:`uw_manipulator.fuzzy.FuzzyEngine` makes them);
+    with no runs (``RUNS.shape[1] == 0``) every segment is tested for crossings instead: the
+    same result.
 
-    Same result as scikit-fuzzy's ``ControlSystemSimulation``: interpolated fuzzification, min
-    AND, max accumulation, clip implication with the points where each clipped set crosses its
-    cut inserted into the output universe, and the piecewise-exact centroid.  The merged universe
-    is walked segment by segment instead of being built and sorted.
+    Same result as scikit-fuzzy's ``ControlSystemSimulation`` (to rounding): interpolated
+    fuzzification, min AND, max accumulation, clip implication with the points where each
+    clipped set crosses its cut inserted into the output universe, and the exact centroid of
+    the resulting piecewise-linear membership.  The centroid is first taken over the grid
+    alone, as a weighted sum of the aggregated grid values (``W[0]``: moments, ``W[1]``: areas;
+    :meth:`~uw_manipulator.fuzzy.FuzzyEngine.centroid_weights`), then each segment holding cut
+    crossings swaps its one piece for the pieces the crossings split it into.
     """
     nset = MS.shape[0]
     nout = MO.shape[0]
@@ -349,19 +378,21 @@ def fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, x, y):
     x = min(max(x, U[0]), U[n - 1])
     y = min(max(y, U[0]), U[n - 1])
     scan = RUNS.shape[1] == 0
-    nseg = max(nout * RUNS.shape[1], 1)
-    # One allocation for the scratch arrays (an allocation costs as much as a few segments).
-    work = np.empty(2 * nset + 2 * nout + nseg)
+    # Room for every crossing: one per monotone run, or one per segment and set in a scan.
+    nseg = nout * ((n - 1) if scan else RUNS.shape[1])
+    # One allocation for the scratch arrays (an allocation costs as much as a few segments);
+    # crossing segments are kept as floats there (small integers, exact).
+    work = np.empty(2 * nset + nout + 2 * nseg + n)
     mu_s = work[0:nset]
     mu_d = work[nset:2 * nset]
     cut = work[2 * nset:2 * nset + nout]
-    pts = work[2 * nset + nout:2 * nset + 2 * nout]
-    every = work[2 * nset + 2 * nout:]
+    seg = work[2 * nset + nout:2 * nset + nout + nseg]
+    pts = work[2 * nset + nout + nseg:2 * nset + nout + 2 * nseg]
+    agg = work[2 * nset + nout + 2 * nseg:]
     js = _segment(U, x)
     jd = _segment(U, y)
-    for i in range(nset):
-        mu_s[i] = _interp(U, MS[i], x, js)
-        mu_d[i] = _interp(U, MD[i], y, jd)
+    _fuzzify(U, MS, x, js, mu_s)
+    _fuzzify(U, MD, y, jd, mu_d)
     cut[:] = 0.0
     for i in range(nset):
         for j in range(nset):
@@ -369,61 +400,71 @@ def fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, x, y):
             k = table[i, j]
             if w > cut[k]:
                 cut[k] = w
-    ordered = ORDER.shape[0] > 0
-    seg = np.empty(nseg, dtype=np.int64)
-    total = 0 if scan else _all_crossings(U, MO, RUNS, cut, seg, every)
-    nxt = 0
-    num = 0.0
-    den = 0.0
-    px = U[0]
-    py = _aggregate_at(MO, SL, cut, 0, U[0], U[0])
-    for i in range(n - 1):
-        # Cut crossings inside this segment (skfuzzy's _interp_universe_fast), sorted.
-        m = 0
-        if scan:
-            for k in range(nout):
-                c = cut[k]
-                if _above(MO[k, i], c) != _above(MO[k, i + 1], c):
-                    p = _crossing(U, MO, k, i, c)
-                    j = m
-                    while j > 0 and pts[j - 1] > p:
-                        pts[j] = pts[j - 1]
-                        j -= 1
-                    pts[j] = p
-                    m += 1
-        else:
-            while nxt < total and seg[nxt] == i:
-                pts[m] = every[nxt]
-                m += 1
-                nxt += 1
-        for j in range(m + 1):
-            qx = pts[j] if j < m else U[i + 1]
+    # The aggregated membership at the grid points: the sampled values (as np.interp returns
+    # them there) clipped by their cuts, the largest; one set at a time, in selects the
+    # compiler vectorises.  A set without a cut adds nothing.
+    agg[:] = 0.0
+    for k in range(nout):
+        c = cut[k]
+        if c > 0.0:
+            for i in range(n):
+                f = MO[k, i]
+                m = c if c < f else f
+                v = agg[i]
+                agg[i] = m if m > v else v
+    # The cut crossings, sorted by (segment, position).
+    if scan:
+        total = _scan_crossings(U, MO, cut, seg, pts)
+    else:
+        total = 0
+        for k in range(nout):
+            total = _run_crossings(U, MO, RUNS, k, cut[k], seg, pts, total)
+    # The grid alone: Σ y_i W[:, i], in two partial sums per integral (they run in parallel).
+    na = 0.0
+    nb = 0.0
+    da = 0.0
+    db = 0.0
+    for i in range(0, n - 1, 2):
+        na += agg[i] * W[0, i]
+        da += agg[i] * W[1, i]
+        nb += agg[i + 1] * W[0, i + 1]
+        db += agg[i + 1] * W[1, i + 1]
+    if n % 2 == 1:
+        na += agg[n - 1] * W[0, n - 1]
+        da += agg[n - 1] * W[1, n - 1]
+    num = na + nb
+    den = da + db
+    # Segments with crossings: their grid piece out, their split pieces in.
+    r = 0
+    while r < total:
+        i = int(seg[r])
+        x1 = U[i]
+        x2 = U[i + 1]
+        y1 = agg[i]
+        y2 = agg[i + 1]
+        a, b = _piece(x1, x2, y1, y2)
+        num -= a
+        den -= b
+        px = x1
+        py = y1
+        while r < total and seg[r] == i:
+            qx = pts[r]
+            r += 1
             if qx == px:
                 continue
-            if j < m:
-                qy = _aggregate_at(MO, SL, cut, i, U[i], qx)
-            else:
-                # Grid points take the exact sampled values, as np.interp returns them.  Sets
-                # in decreasing order of their value here: once a set's value is not above
-                # the maximum so far, no later set can raise it.
-                qy = 0.0
-                for r in range(nout):
-                    k = ORDER[i + 1, r] if ordered else r
-                    f = MO[k, i + 1]
-                    if ordered and f <= qy:
-                        break
-                    v = min(cut[k], f)
-                    if v > qy:
-                        qy = v
-            a, b = _centroid_piece(px, qx, py, qy)
+            qy = _aggregate_at(MO, SL, cut, i, x1, qx)
+            a, b = _piece(px, qx, py, qy)
             num += a
             den += b
             px = qx
             py = qy
-    return num / max(den, np.finfo(np.float64).eps)
+        a, b = _piece(px, x2, py, y2)
+        num += a
+        den += b
+    return (num / 6.0) / max(0.5 * den, np.finfo(np.float64).eps)
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def surface_eval(grid, S, x, y):
     """Bilinear interpolation of a precomputed fuzzy control surface ``S`` on ``grid``²."""
     n = grid.shape[0]
@@ -460,9 +501,9 @@ N_OUT = 12
 N_MEM = 5
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
-                 U, MS, MD, MO, SL, RUNS, ORDER, table, grid, S, use_surface, out):
+                 U, MS, MD, MO, SL, RUNS, W, table, grid, S, use_surface, out):
     """One sampled control update; writes τ and the internals into ``out``.
 
     ``mem`` holds the controller's memory and is updated in place.  Returns nothing; ``out[10:12]``
@@ -509,7 +550,7 @@ def control_step(mode, Pn, use_model, G, dt, mem, q, dq, qd, dqd, ddqd,
             if use_surface:
                 tf = surface_eval(grid, S, xs, xd)
             else:
-                tf = fuzzy_eval(U, MS, MD, MO, SL, RUNS, ORDER, table, xs, xd)
+                tf = fuzzy_eval(U, MS, MD, MO, SL, RUNS, W, table, xs, xd)
             sw = G[G_EPS + j] * tf
         out[6 + j] = sw
         out[8 + j] = tf
@@ -527,7 +568,7 @@ TRAJ_CONSTANT = 1
 TRAJ_QUINTIC = 2
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def trajectory_eval(kind, TP, t, out):
     """Write θd, θ̇d, θ̈d at ``t`` (s) into the rows of ``out`` (3×2; rad, rad/s, rad/s²).
 
@@ -584,9 +625,9 @@ def trajectory_eval(kind, TP, t, out):
 # (trajectory, control_step, integrate, in that order, at the same times), for studies.
 # ---------------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(**_JIT)
 def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G, dt, mem,
-                U, MS, MD, MO, SL, RUNS, ORDER, table, grid, S, use_surface, max_rate, T, X, R,
+                U, MS, MD, MO, SL, RUNS, W, table, grid, S, use_surface, max_rate, T, X, R,
                 OUT):
     """Run ``T.shape[0]`` control periods; fill the rows of ``T`` (t_k, s), ``X`` (state at t_k),
     ``R`` (θd, θ̇d, θ̈d) and ``OUT`` (the controller's output vector).
@@ -608,7 +649,7 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
         R[k, 2:4] = ref[1]
         R[k, 4:6] = ref[2]
         control_step(mode, Pn, use_model, G, dt, mem, x[0:2], x[2:4], ref[0], ref[1], ref[2],
-                     U, MS, MD, MO, SL, RUNS, ORDER, table, grid, S, use_surface, out)
+                     U, MS, MD, MO, SL, RUNS, W, table, grid, S, use_surface, out)
         OUT[k, :] = out
         integrate(P, D, x, out[10], out[11], tk, h, substeps)
         if max_rate >= 0.0:
@@ -618,7 +659,7 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
     return n
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def torque_breakdown(P, P_added, D, t, q1, q2, d1, d2, tau1, tau2, out):
     """The plant's torque breakdown at a state under the held torque, into ``out`` (6): Morison
     drag τ_w, added-mass torque M2 θ̈ + c_a (``P_added``: lengths and added mass only), net

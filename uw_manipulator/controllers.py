@@ -29,7 +29,7 @@ _MAY_BE_ZERO = {"ki"}
 # Same dtypes and ranks as a real engine's arrays, for controllers without fuzzy inference.
 _NO_FUZZY = (np.linspace(-1.0, 1.0, 3), np.zeros((5, 3)), np.zeros((5, 3)), np.zeros((5, 3)),
              np.zeros((5, 2)), np.zeros((5, 0, 3), dtype=np.int64),
-             np.zeros((0, 5), dtype=np.int64), np.zeros((5, 5), dtype=np.int64),
+             np.zeros((2, 3)), np.zeros((5, 5), dtype=np.int64),
              np.linspace(-1.0, 1.0, 2), np.zeros((2, 2)))
 
 

@@ -127,16 +127,33 @@ class FuzzyEngine:
         self.table = np.array([[SET_NAMES.index(c) for c in row] for row in s.table],
                               dtype=np.int64)
         # What the inference kernel would otherwise recompute on every call: the output sets'
-        # slope on each segment (np.interp's own expression, so the same bits) and the index
+        # slope on each segment (np.interp's own expression, so the same bits), the index
         # ranges on which each is monotone (a Gaussian has two), where cut crossings are found
-        # by bisection; and, per grid point, the sets by decreasing value.
+        # by bisection, and the centroid's weight of each grid point.
         self.slopes = (np.diff(self.mf_output, axis=1) / np.diff(self.universe))
         self.runs = monotone_runs(self.mf_output)
-        self.order = np.ascontiguousarray(np.argsort(-self.mf_output, axis=0, kind="stable").T)
+        self.weights = self.centroid_weights(self.universe)
         self.grid = np.linspace(-1.0, 1.0, 2)
         self.surface = np.zeros((2, 2))
         if lookup_points:
             self.grid, self.surface = self.control_surface(lookup_points)
+
+    @staticmethod
+    def centroid_weights(u) -> np.ndarray:
+        """Weights (2, len(u)) such that, for a membership ``y`` linear between the points
+        ``u``, ``6 ∫ x y dx = W[0] · y`` and ``2 ∫ y dx = W[1] · y``.
+
+        A piece from (x1, y1) to (x2, y2) has ``6 ∫ x y = Δx (x1 (2 y1 + y2) + x2 (y1 + 2 y2))``
+        and ``2 ∫ y = Δx (y1 + y2)``; each point collects its share of its two pieces.
+        """
+        u = np.asarray(u, dtype=float)
+        dx = np.diff(u)
+        w = np.zeros((2, len(u)))
+        w[0, :-1] += dx * (2.0 * u[:-1] + u[1:])
+        w[0, 1:] += dx * (u[:-1] + 2.0 * u[1:])
+        w[1, :-1] += dx
+        w[1, 1:] += dx
+        return w
 
     def evaluate(self, s_norm: float, sdot_norm: float) -> float:
         """Crisp output τ_f ∈ [−1, 1] for normalised inputs (clipped to [−1, 1])."""
@@ -159,10 +176,10 @@ class FuzzyEngine:
         return g, S
 
     def kernel_args(self):
-        """Arrays the compiled controller kernel needs (``U, MS, MD, MO, SL, RUNS, ORDER,
+        """Arrays the compiled controller kernel needs (``U, MS, MD, MO, SL, RUNS, W,
         table, grid, S``; the first eight are :func:`~uw_manipulator._kernels.fuzzy_eval`'s)."""
         return (self.universe, self.mf_input, self.mf_input, self.mf_output, self.slopes,
-                self.runs, self.order, self.table, self.grid, self.surface)
+                self.runs, self.weights, self.table, self.grid, self.surface)
 
     def to_skfuzzy(self):
         """The same system as a ``skfuzzy.control.ControlSystemSimulation`` (for checks)."""
