@@ -1,6 +1,6 @@
 """Time of ``uw-manipulator report`` over recorded bags, and of decoding each bag.
 
-    python bench/bench_report.py [BAGS_DIR] [--compare] [--repeat N]
+    python bench/bench_report.py [BAGS_DIR] [--compare] [--repeat N] [--alternate N]
 
 BAGS_DIR holds the bags of ``uw-manipulator paper`` (default ``paper/bags``; make them once with
 ``uw-manipulator paper --out paper``, about 8-10 min).  Prints, per bag, its messages and the
@@ -34,6 +34,9 @@ def main() -> int:
     ap.add_argument("--compare", action="store_true",
                     help="also decode message by message with mcap_ros2 (slow)")
     ap.add_argument("--repeat", type=int, default=3, help="read_run timings per bag (best)")
+    ap.add_argument("--alternate", type=int, default=0, metavar="N",
+                    help="then N more reports drawn in this process (--workers 1) and N with "
+                         "the default workers, alternately")
     args = ap.parse_args()
 
     import numpy as np
@@ -67,21 +70,34 @@ def main() -> int:
         print(line, flush=True)
     print(f"{'total':<42} {total[0]:>8.3f}s" + (f" {total[1]:>11.2f}s" if args.compare else ""))
 
+    before = load()
+    wall, out = report(bags)
+    for line in out.splitlines():
+        print("  " + line)
+    print(f"uw-manipulator report over {len(bags)} bags: {wall:.1f} s wall (whole process, "
+          f"imports included); load before {before}, after {load()}")
+    if args.alternate:
+        walls = {"--workers 1": [], "default workers": []}
+        for _ in range(args.alternate):
+            walls["--workers 1"].append(report(bags, "--workers", "1")[0])
+            walls["default workers"].append(report(bags)[0])
+        for k, v in walls.items():
+            print(f"report, {k}: " + ", ".join(f"{w:.1f}" for w in v) + " s")
+        print(f"load at the end {load()}")
+    return 0
+
+
+def report(bags, *extra) -> tuple[float, str]:
+    """Wall time (s) and output of ``uw-manipulator report`` over ``bags`` as a process."""
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "uw_manipulator.cli", "report", *map(str, bags),
-               "--out", out]
-        before = load()
+               "--out", out, *extra]
         t0 = time.perf_counter()
         r = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if r.returncode:
-            print(r.stdout + r.stderr, file=sys.stderr)
-            return r.returncode
-        for line in r.stdout.splitlines():
-            print("  " + line)
-        print(f"uw-manipulator report over {len(bags)} bags: {wall:.1f} s wall (whole process, "
-              f"imports included); load before {before}, after {load()}")
-    return 0
+            raise SystemExit(r.stdout + r.stderr)
+        return wall, r.stdout
 
 
 def _timed(fn, *args):

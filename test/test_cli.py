@@ -36,6 +36,12 @@ def test_simulate_error_is_one_line(tmp_path):
     assert r.stderr.count("\n") == 1 and "'dt'" in r.stderr
 
 
+def test_report_workers_are_checked_before_the_bags_are_read(tmp_path):
+    r = cli("report", str(tmp_path / "no-such-bag"), "--workers", "0")
+    assert r.returncode == 1
+    assert r.stderr == "uw-manipulator report: error: --workers must be >= 1 (got 0)\n", r.stderr
+
+
 def test_help():
     r = cli("--help")
     assert r.returncode == 0 and "simulate" in r.stdout

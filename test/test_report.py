@@ -14,7 +14,6 @@ from uw_manipulator.metrics import METRIC_LABELS
 from uw_manipulator.simulator import SimResult
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
-FPS = 12                         # make_report's GIF frame rate
 SECONDS = 1.5                    # of each synthetic run
 
 
@@ -36,12 +35,28 @@ def synthetic_runs() -> dict:
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
-    """The report of two runs."""
+    """The report of two runs, its figures drawn by two forked processes."""
     from uw_manipulator.report import make_report
 
     out = tmp_path_factory.mktemp("report")
-    metrics = make_report(synthetic_runs(), out, animate=True, progress=lambda s: None)
+    metrics = make_report(synthetic_runs(), out, animate=True, progress=lambda s: None,
+                          workers=2)
     return out, metrics
+
+
+def test_figures_drawn_here_or_in_workers_are_the_same_files(report, tmp_path):
+    """Drawing in this process gives the same files, byte for byte, as the forked workers, and
+    the progress lines name every part with its figures."""
+    from uw_manipulator.report import FUZZY, make_report
+
+    lines = []
+    make_report(synthetic_runs(), tmp_path, animate=True, progress=lines.append, workers=1)
+    here = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    there = {p.name: p.read_bytes() for p in report[0].iterdir()}
+    assert sorted(here) == sorted(there) and len(here) >= 9
+    assert [n for n in here if here[n] != there[n]] == []
+    assert any(line.startswith(f"report: {FUZZY} (2 figures") for line in lines), lines
+    assert any(line.startswith("report: animation arms.gif (") for line in lines), lines
 
 
 def headings() -> list[str]:
@@ -98,6 +113,8 @@ def test_metrics_markdown_escapes_the_bars_in_headings(report):
 
 def test_arms_gif_shows_both_runs_frame_by_frame(report):
     from PIL import Image
+
+    from uw_manipulator.report import FPS   # the GIF's frame rate
 
     out, _ = report
     with Image.open(out / "arms.gif") as gif:

@@ -182,9 +182,11 @@ def cmd_report(args) -> int:
 
     from uw_manipulator.report import load_bags, make_report
 
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1 (got {args.workers})")
     runs = load_bags(args.bags)
     out = Path(args.out)
-    make_report(runs, out, animate=not args.no_animation)
+    make_report(runs, out, animate=not args.no_animation, workers=args.workers)
     print(f"report: {out / 'index.html'}, {out / 'metrics.md'}, {out / 'metrics.json'}")
     return 0
 
@@ -344,6 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("bags", nargs="+", metavar="BAG")
     sp.add_argument("--out", default="report", metavar="DIR", help="output directory")
     sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
+    sp.add_argument("--workers", type=int, metavar="N",
+                    help="processes drawing the figures (default: one per core; 1: in this "
+                         "process); the files do not depend on it")
     sp.set_defaults(func=cmd_report)
 
     sp = sub.add_parser("paper", help="the main job: every simulation study of the paper "

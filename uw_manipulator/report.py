@@ -1,13 +1,17 @@
 """Figures, metrics tables and an HTML page from recorded runs (no rclpy here).
 
 Runs are grouped by their bag names: ``s41_<variant>`` (Section 4.1), ``s42_<controller>_<T>``
-(Section 4.2, one group per control period); anything else goes into one group.
+(Section 4.2, one group per control period); anything else goes into one group.  The figures,
+most of a report's time, are drawn by forked worker processes, one part (a group, the fuzzy
+system, the animation) each.
 """
 
 from __future__ import annotations
 
 import html
 import json
+import multiprocessing
+import os
 import time
 from pathlib import Path
 
@@ -109,14 +113,42 @@ def _fuzzy_figures(out: Path) -> list[str]:
             _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
 
 
-def _timed(fn, *args):
-    """``(fn(*args), wall seconds)``."""
+#: The runs a forked figure worker draws from: set before the fork, so the children inherit
+#: them instead of receiving them pickled.
+_RUNS: dict = {}
+
+
+def _part(job) -> tuple[list[str], float]:
+    """Draw one part of the report: ``(kind, title, {label: run name}, out, extra)``; returns
+    its file names and its wall time (s)."""
+    kind, title, members, out, extra = job
     t0 = time.perf_counter()
-    return fn(*args), time.perf_counter() - t0
+    res = {label: _RUNS[name] for label, name in members.items()}
+    if kind == "group":
+        files = _group_figures(title, res, out)
+    elif kind == "fuzzy":
+        files = _fuzzy_figures(out)
+    else:
+        gif, arm = extra
+        files = [gif, plotting.animate_arms(res, arm[0], arm[1], out / gif, FPS)]
+    return files, time.perf_counter() - t0
+
+
+#: Frame rate of the arms animation (frames/s).
+FPS = 12
+
+
+def _draw(jobs: list, workers: int):
+    """``_part`` of every job, in order: in ``workers`` forked processes when more than one."""
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(_part, jobs)
+        return
+    with multiprocessing.get_context("fork").Pool(min(workers, len(jobs))) as pool:
+        yield from pool.imap(_part, jobs)
 
 
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
-                progress=print) -> dict:
+                progress=print, workers: int | None = None) -> dict:
     """Write PNG figures, ``metrics.md``, ``metrics.json`` and ``index.html`` into ``out``.
 
     Parameters
@@ -131,7 +163,11 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         Link lengths (m) for the animation.
     progress : callable
         Called with one line per part, with its wall time.
+    workers : int, optional
+        Processes drawing the figures (default: one per core); 1 draws them in this process.
+        The files are the same either way.
     """
+    global _RUNS
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -147,24 +183,33 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         tables[title] = metrics_html(group_metrics)
     (out / "metrics.md").write_text("\n".join(md))
 
-    figs = {}
-    for title, members in groups.items():
-        res = {label: runs[name] for label, name in members.items()}
-        figs[title], secs = _timed(_group_figures, title, res, out)
-        progress(f"report: {title} ({len(figs[title])} figures, {secs:.1f} s)")
-    figs[FUZZY], secs = _timed(_fuzzy_figures, out)
-    progress(f"report: fuzzy system ({len(figs[FUZZY])} figures, {secs:.1f} s)")
-    gif = None
+    # Largest parts first, so that the last one to finish is a small one.
+    jobs = [("group", title, members, out, None) for title, members in
+            sorted(groups.items(), key=lambda g: -sum(len(runs[n].t) for n in g[1].values()))]
+    jobs.append(("fuzzy", FUZZY, {}, out, None))
     if animate:
         first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
-        pick = {k: runs[first[k]] for k in ("SMC", "FSMC") if k in first}
+        pick = {k: first[k] for k in ("SMC", "FSMC") if k in first}
         if len(pick) < 2:
-            pick = dict(list(runs.items())[:2])
+            pick = {name: name for name in list(runs)[:2]}
         if pick:
-            gif = "arms.gif"
-            n, secs = _timed(plotting.animate_arms, pick, arm[0], arm[1], out / gif, 12)
-            progress(f"report: animation {gif} ({n} frames, {secs:.1f} s)")
-    _write_html(out, [(t, f, tables.get(t, "")) for t, f in figs.items()], gif)
+            jobs.append(("gif", "animation", pick, out, ("arms.gif", arm)))
+    figs, gif = {}, None
+    _RUNS = runs
+    try:
+        n = (os.cpu_count() or 1) if workers is None else workers
+        for (kind, title, _, _, _), (files, secs) in zip(jobs, _draw(jobs, n)):
+            if kind == "gif":
+                gif, frames = files
+                progress(f"report: animation {gif} ({frames} frames, {secs:.1f} s)")
+            else:
+                figs[title] = files
+                progress(f"report: {title} ({len(files)} figures, {secs:.1f} s)")
+    finally:
+        _RUNS = {}
+    # Sections in the page in the groups' order, the fuzzy system last.
+    sections = [(t, figs[t], tables.get(t, "")) for t in (*groups, FUZZY)]
+    _write_html(out, sections, gif)
     return metrics
 
 
