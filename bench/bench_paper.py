@@ -4,8 +4,8 @@ Run: ``python bench/bench_paper.py [--reference METRICS_JSON] [--jobs N] [paper 
 (8 to 15 minutes on 2 cores).  Prints the wall and CPU time of the command, the messages and
 lost messages of every bag (metadata.yaml), the report's share, and, with ``--reference``,
 whether the new ``metrics.json`` equals the given one byte for byte (or else as data, with the
-keys that differ).  Extra arguments go to ``paper`` (``--duration 1 --only s42_fsmc_1ms`` for a
-short check).
+keys that differ and the largest relative difference in each).  Extra arguments go to
+``paper`` (``--duration 1 --only s42_fsmc_1ms`` for a short check).
 """
 
 from __future__ import annotations
@@ -45,7 +45,26 @@ def compare(new: Path, reference: Path) -> str:
     if da == db:
         return "equal as data (key order differs)"
     keys = sorted(k for k in set(da) | set(db) if da.get(k) != db.get(k))
-    return f"DIFFERENT in {', '.join(keys)}"
+    worst = {k: _largest_relative_difference(da.get(k), db.get(k)) for k in keys}
+    return "DIFFERENT in " + ", ".join(f"{k} (largest relative difference {worst[k]:.2g})"
+                                       for k in keys)
+
+
+def _largest_relative_difference(a, b) -> float:
+    """Over the numbers of two equally shaped JSON values (inf when the shapes differ)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return float("inf")
+        return max((_largest_relative_difference(a[k], b[k]) for k in a), default=0.0)
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return float("inf")
+        return max((_largest_relative_difference(x, y) for x, y in zip(a, b)), default=0.0)
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        if a == b or (a != a and b != b):
+            return 0.0
+        return abs(a - b) / max(abs(a), abs(b))
+    return 0.0 if a == b else float("inf")
 
 
 def main(argv=None) -> int:
