@@ -89,6 +89,43 @@ class Tables(HTMLParser):
             self.cell += data
 
 
+HOSTILE_PARENT = """
+import os, signal, sys
+sys.path.insert(0, sys.argv[2])
+from test_report import synthetic_runs
+from uw_manipulator.report import make_report
+# A parent whose handlers would keep forked children alive through a SIGTERM or a Ctrl-C.
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+signal.signal(signal.SIGINT, lambda *a: None)
+make_report(synthetic_runs(), sys.argv[1], progress=lambda s: None, workers=2)
+import multiprocessing
+print(len(multiprocessing.active_children()))
+"""
+
+
+def test_figure_workers_end_whatever_handlers_the_parent_had(tmp_path):
+    """The figure processes end with the report, also when the process that started them
+    ignores SIGTERM and Ctrl-C (as a test runner or a node may): the report returns, no child
+    is left."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    p = subprocess.Popen([sys.executable, "-c", HOSTILE_PARENT, str(tmp_path / "r"),
+                          str(Path(__file__).parent)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, 9)
+            p.wait()
+    assert p.returncode == 0, err
+    assert out == "0\n"
+    assert (tmp_path / "r" / "arms.gif").exists()
+
+
 def test_html_tables_have_one_cell_per_heading(report):
     out, metrics = report
     parser = Tables()

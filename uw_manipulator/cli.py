@@ -180,10 +180,12 @@ def cmd_bag_repair(args) -> int:
 def cmd_report(args) -> int:
     from pathlib import Path
 
-    from uw_manipulator.report import load_bags, make_report
+    from uw_manipulator.report import load_bags, make_report, prepare_workers
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be >= 1 (got {args.workers})")
+    if args.workers != 1:
+        prepare_workers()               # its imports overlap the reading of the bags
     runs = load_bags(args.bags)
     out = Path(args.out)
     make_report(runs, out, animate=not args.no_animation, workers=args.workers)
@@ -279,8 +281,9 @@ def cmd_paper(args) -> int:
         if res.code == 130:
             return 130
         raise CliError(f"run {name} failed: {res.message}")
-    from uw_manipulator.report import load_bags, make_report
+    from uw_manipulator.report import load_bags, make_report, prepare_workers
 
+    prepare_workers()                   # its imports overlap the reading of the bags
     make_report(load_bags([bags_dir / n for n, _, _ in runs]), out / "report",
                 animate=not args.no_animation)
     print(f"paper: {len(runs)} runs in {time.monotonic() - t0:.0f} s; bags in {bags_dir}; "

@@ -2,8 +2,8 @@
 
 Runs are grouped by their bag names: ``s41_<variant>`` (Section 4.1), ``s42_<controller>_<T>``
 (Section 4.2, one group per control period); anything else goes into one group.  The figures,
-most of a report's time, are drawn by forked worker processes, one part (a group, the fuzzy
-system, the animation) each.
+most of a report's time, are drawn by worker processes, one part (a group, the fuzzy system,
+the animation) each.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import html
 import json
 import multiprocessing
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -113,17 +114,11 @@ def _fuzzy_figures(out: Path) -> list[str]:
             _save(plotting.plot_control_surface(), out / "fuzzy_surface.png")]
 
 
-#: The runs a forked figure worker draws from: set before the fork, so the children inherit
-#: them instead of receiving them pickled.
-_RUNS: dict = {}
-
-
 def _part(job) -> tuple[list[str], float]:
-    """Draw one part of the report: ``(kind, title, {label: run name}, out, extra)``; returns
+    """Draw one part of the report: ``(kind, title, {label: SimResult}, out, extra)``; returns
     its file names and its wall time (s)."""
-    kind, title, members, out, extra = job
+    kind, title, res, out, extra = job
     t0 = time.perf_counter()
-    res = {label: _RUNS[name] for label, name in members.items()}
     if kind == "group":
         files = _group_figures(title, res, out)
     elif kind == "fuzzy":
@@ -138,13 +133,49 @@ def _part(job) -> tuple[list[str], float]:
 FPS = 12
 
 
+def _figure_worker() -> None:
+    """Start of a forked figure process.  SIGTERM ends it, whatever handler the forking process
+    had (a test runner's or a node's would keep it alive through the pool's terminate, and the
+    join waiting); Ctrl-C is for the parent, which then terminates the pool (a worker killed by
+    it would lose its part, and the parent would wait for that result)."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def prepare_workers():
+    """Start the fork server of the figure workers now (it imports this module, about a
+    second), so that it is ready when the figures are: call it before reading the bags.
+    Returns the multiprocessing context."""
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([__name__])
+    forkserver.ensure_running()
+    return ctx
+
+
 def _draw(jobs: list, workers: int):
-    """``_part`` of every job, in order: in ``workers`` forked processes when more than one."""
+    """``_part`` of every job, in order: in ``workers`` processes when more than one.
+    Workers end by themselves once every result is in (close, join); on an error or an early
+    stop of the caller they are terminated.
+
+    They are forked from a fork server that has imported this module (matplotlib, numpy), not
+    from this process: a process with threads (``paper`` has had its graphs' threads, a test
+    runner has its own) can be forked while another thread holds a lock, and the child then
+    waits for it forever.  The runs go to the workers pickled, each part its own."""
     if workers <= 1 or len(jobs) <= 1:
         yield from map(_part, jobs)
         return
-    with multiprocessing.get_context("fork").Pool(min(workers, len(jobs))) as pool:
+    pool = prepare_workers().Pool(min(workers, len(jobs)), initializer=_figure_worker)
+    try:
         yield from pool.imap(_part, jobs)
+    except BaseException:
+        pool.terminate()
+        raise
+    else:
+        pool.close()
+    finally:
+        pool.join()
 
 
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
@@ -167,7 +198,6 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         Processes drawing the figures (default: one per core); 1 draws them in this process.
         The files are the same either way.
     """
-    global _RUNS
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -184,8 +214,9 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
     (out / "metrics.md").write_text("\n".join(md))
 
     # Largest parts first, so that the last one to finish is a small one.
-    jobs = [("group", title, members, out, None) for title, members in
-            sorted(groups.items(), key=lambda g: -sum(len(runs[n].t) for n in g[1].values()))]
+    jobs = [("group", title, {label: runs[n] for label, n in members.items()}, out, None)
+            for title, members in sorted(groups.items(),
+                                         key=lambda g: -sum(len(runs[n].t) for n in g[1].values()))]
     jobs.append(("fuzzy", FUZZY, {}, out, None))
     if animate:
         first = next((g for g in groups.values() if {"SMC", "FSMC"} <= set(g)), {})
@@ -193,20 +224,19 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
         if len(pick) < 2:
             pick = {name: name for name in list(runs)[:2]}
         if pick:
-            jobs.append(("gif", "animation", pick, out, ("arms.gif", arm)))
+            jobs.append(("gif", "animation", {k: runs[n] for k, n in pick.items()}, out,
+                         ("arms.gif", arm)))
     figs, gif = {}, None
-    _RUNS = runs
-    try:
-        n = (os.cpu_count() or 1) if workers is None else workers
-        for (kind, title, _, _, _), (files, secs) in zip(jobs, _draw(jobs, n)):
-            if kind == "gif":
-                gif, frames = files
-                progress(f"report: animation {gif} ({frames} frames, {secs:.1f} s)")
-            else:
-                figs[title] = files
-                progress(f"report: {title} ({len(files)} figures, {secs:.1f} s)")
-    finally:
-        _RUNS = {}
+    n = (os.cpu_count() or 1) if workers is None else workers
+    # Every result taken from the generator, so that it finishes (and its pool with it).
+    for i, (files, secs) in enumerate(_draw(jobs, n)):
+        kind, title = jobs[i][:2]
+        if kind == "gif":
+            gif, frames = files
+            progress(f"report: animation {gif} ({frames} frames, {secs:.1f} s)")
+        else:
+            figs[title] = files
+            progress(f"report: {title} ({len(files)} figures, {secs:.1f} s)")
     # Sections in the page in the groups' order, the fuzzy system last.
     sections = [(t, figs[t], tables.get(t, "")) for t in (*groups, FUZZY)]
     _write_html(out, sections, gif)
