@@ -369,9 +369,12 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_pat
     probe.subscribe("/joint_states", JointState)
     probe.subscribe("/effort_controller/commands", Float64MultiArray)
     # `-p` loses against paper.yaml's plant section: per-run settings go in an overlay file.
+    # Two /joint_states subscribers, the controller and the probe: with one, the probe alone
+    # could start the plant before the controller matched, which then missed the first state
+    # (seen once under load: 1 of 150 states, the plant waiting for a command).
     first = graph.node("plant", "--params-file", PAPER, "--params-file",
-                       str(graphspec.write_overlay(tmp_path / "p1.yaml",
-                                                   {"plant": {"duration": 0.0}})))
+                       str(graphspec.write_overlay(tmp_path / "p1.yaml", {"plant": {
+                           "duration": 0.0, "startup_subscribers": 2}})))
     probe.wait_for_messages("/joint_states", JointState, 150)
     first.signal(signal.SIGINT)                 # stopped, not finished: the others stay
     assert first.wait(60) == 0, first.text()
