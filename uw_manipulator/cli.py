@@ -184,8 +184,7 @@ def cmd_report(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be >= 1 (got {args.workers})")
-    if args.workers != 1:
-        prepare_workers()               # its imports overlap the reading of the bags
+    prepare_workers(args.workers)       # its imports overlap the reading of the bags
     runs = load_bags(args.bags)
     out = Path(args.out)
     make_report(runs, out, animate=not args.no_animation, workers=args.workers)

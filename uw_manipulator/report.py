@@ -142,11 +142,20 @@ def _figure_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def prepare_workers():
+def worker_count(workers: int | None = None) -> int:
+    """Processes that draw the figures: ``workers``, or one per core when None."""
+    return (os.cpu_count() or 1) if workers is None else workers
+
+
+def prepare_workers(workers: int | None = None):
     """Start the fork server of the figure workers now (it imports this module, about a
     second), so that it is ready when the figures are: call it before reading the bags.
-    Returns the multiprocessing context."""
+    Does nothing when the figures are drawn in this process.  Returns the multiprocessing
+    context."""
     from multiprocessing import forkserver
+
+    if worker_count(workers) <= 1:
+        return None
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload([__name__])
@@ -166,7 +175,7 @@ def _draw(jobs: list, workers: int):
     if workers <= 1 or len(jobs) <= 1:
         yield from map(_part, jobs)
         return
-    pool = prepare_workers().Pool(min(workers, len(jobs)), initializer=_figure_worker)
+    pool = prepare_workers(workers).Pool(min(workers, len(jobs)), initializer=_figure_worker)
     try:
         yield from pool.imap(_part, jobs)
     except BaseException:
@@ -227,7 +236,7 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
             jobs.append(("gif", "animation", {k: runs[n] for k, n in pick.items()}, out,
                          ("arms.gif", arm)))
     figs, gif = {}, None
-    n = (os.cpu_count() or 1) if workers is None else workers
+    n = worker_count(workers)
     # Every result taken from the generator, so that it finishes (and its pool with it).
     for i, (files, secs) in enumerate(_draw(jobs, n)):
         kind, title = jobs[i][:2]
