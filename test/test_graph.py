@@ -402,6 +402,46 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_pat
                                   want.tau)
 
 
+def test_a_plant_waiting_for_a_recorder_steps_once_its_outputs_have_matched_it(graph, tmp_path):
+    """The recorder's ready flag proves only its readers' side of each match.  Until the
+    plant's own writers have matched the recorder as well as the trajectory, the plant does
+    not step: counting the recorder for the trajectory, it once sent tick 0 before its /clock
+    had matched the trajectory, which never answered (CI: 'latest reference: none')."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Bool, Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+    from visualization_msgs.msg import MarkerArray
+
+    from uw_manipulator.nodes._common import DATA_QOS, LATCHED_QOS
+
+    probe = graph.probe()
+    node = probe.node
+    flags = [node.create_publisher(Bool, f"/{n}/ready", LATCHED_QOS)
+             for n in ("trajectory", "recorder")]
+    for f in flags:
+        f.publish(Bool(data=True))
+    node.create_publisher(JointTrajectory, "/reference_trajectory", DATA_QOS)
+    node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
+    states = probe.subscribe("/joint_states", JointState)
+    clock = probe.subscribe("/clock", Clock)            # the trajectory's reader
+    plant = graph.node("plant", "--params-file", PAPER, "--params-file",
+                       str(graphspec.write_overlay(tmp_path / "p.yaml", {"plant": {
+                           "duration": 0.0, "wait_for": ["trajectory/ready", "recorder/ready"],
+                           "startup_subscribers": 1}})))
+    assert probe.spin_until(lambda: clock.get_publisher_count() >= 1
+                            and states.get_publisher_count() >= 1, 120), plant.text()
+    # Everything but the recorder's readers is there: the plant must hold still.
+    probe.spin_until(lambda: bool(probe.received["/joint_states"]), 2.0)
+    assert probe.received["/joint_states"] == [], "stepped before /clock reached the recorder"
+    assert plant.popen.poll() is None, plant.text()
+    for topic, kind in (("/clock", Clock), ("/plant/torque_breakdown", Float64MultiArray),
+                        ("/plant/markers", MarkerArray)):
+        node.create_subscription(kind, topic, lambda m: None, DATA_QOS)
+    probe.wait_for_messages("/joint_states", JointState, 1)
+    plant.signal(signal.SIGINT)
+    assert plant.wait(60) == 0, plant.text()
+
+
 def test_the_plant_names_a_missing_reference_when_no_command_comes(graph):
     """A trajectory that publishes nothing for the plant's ticks: the controller holds the
     state and says so on diagnostics; the plant's timeout names it."""

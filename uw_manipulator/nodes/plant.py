@@ -99,6 +99,12 @@ class PlantNode(SchemaNode):
         self.cmd_sub = self.create_subscription(Float64MultiArray, CMD_TOPIC, self.on_command,
                                                 DATA_QOS)
         self.pending_ready = {t for t in v["wait_for"] if t}
+        # A recorder we wait for subscribes to every output of ours; its ready flag proves
+        # only its readers' side of each match, and the graph view may not show it yet, so
+        # each output must have matched it too (a /clock tick the trajectory never saw, or a
+        # first breakdown missing from the bag, otherwise).
+        self.recorders = sum(1 for t in self.pending_ready
+                             if t.rstrip("/").split("/")[-2:-1] == [names.RECORDER])
         for topic in self.pending_ready:
             self.create_subscription(Bool, topic, lambda m, t=topic: self.on_ready(t, m),
                                      LATCHED_QOS)
@@ -130,21 +136,21 @@ class PlantNode(SchemaNode):
             self.pending_ready.discard(topic)
 
     def clock_reaches(self) -> tuple[int, int]:
-        """(matched, needed) subscribers of our /clock: every one the graph shows, at least one
-        (the trajectory, which never answers step 0 if it misses tick 0)."""
-        return self.subscribers_reached(self.clock_pub, at_least=1)
+        """(matched, needed) subscribers of our /clock: every one the graph shows, at least the
+        trajectory (which never answers step 0 if it misses tick 0) and the recorder."""
+        return self.subscribers_reached(self.clock_pub, at_least=1 + self.recorders)
 
     def graph_ready(self) -> bool:
         return (not self.pending_ready
                 and self.cmd_sub.get_publisher_count() >= 1
                 and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
-                and self.reaches_graph(self.clock_pub, at_least=1)
+                and self.reaches_graph(self.clock_pub, at_least=1 + self.recorders)
                 and self.count_publishers(self.ref_topic) >= 1
                 # Every state and our ~/ topics reach each subscriber (a recorder, a test
                 # probe) from the first step on.
                 and self.reaches_graph(self.state_pub)
-                and self.reaches_graph(self.breakdown_pub)
-                and self.reaches_graph(self.marker_pub))
+                and self.reaches_graph(self.breakdown_pub, self.recorders)
+                and self.reaches_graph(self.marker_pub, self.recorders))
 
     def on_watchdog(self):
         now = time.monotonic()
