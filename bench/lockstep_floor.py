@@ -30,9 +30,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from uw_manipulator.nodes._common import DATA_QOS, JOINT_NAMES, set_stamp
+from uw_manipulator.nodes._common import DATA_QOS, JOINT_NAMES
 from uw_manipulator.nodes._spin import WaitLoop
-from uw_manipulator.simulator import stamp_ns
+from uw_manipulator.simtime import set_stamp, stamp_ns
 
 DT_NS = 1_000_000
 WARM_UP = 200        # steps run before the clock starts
