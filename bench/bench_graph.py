@@ -122,8 +122,11 @@ data = serialize_message(Float64MultiArray(data=[0.5] * size))
 t0 = time.perf_counter()
 for i in range(n):
     if rate > 0:
-        while time.perf_counter() - t0 < i / rate:
-            pass
+        # Sleep once ahead by a millisecond (a burst of rate/1000 messages, then a rest), as a
+        # real publisher does: a spinning pacer would take a whole core of the two.
+        ahead = i / rate - (time.perf_counter() - t0)
+        if ahead > 0.001:
+            time.sleep(ahead)
     pub.publish(data)
 sent = time.perf_counter() - t0
 pub.wait_for_all_acked(Duration(seconds=30))
@@ -156,15 +159,21 @@ def recorder_throughput(tmp: Path, compression: str, n=20000, size=16, rate=0.0)
             "file_mb": (bag / f"{bag.name}_0.mcap").stat().st_size / 1e6}
 
 
-def writer_only(tmp: Path, compression: str, n=200000, size=16) -> tuple:
+def writer_only(tmp: Path, compression: str, n=200000, size=16, batch=0) -> tuple:
+    """Messages/s and MB/s of the bag writer alone: ``write`` one message at a time (mcap's
+    ``add_message``), or ``write_many`` in batches of ``batch`` (the recorder's way)."""
     from rclpy.serialization import serialize_message
     from std_msgs.msg import Float64MultiArray
     data = serialize_message(Float64MultiArray(data=[0.5] * size))
-    w = BagWriter(tmp / f"w_{compression}", compression=compression)
-    w.add_topic("/x", "std_msgs/msg/Float64MultiArray")
+    w = BagWriter(tmp / f"w_{compression}_{batch}", compression=compression)
+    info = w.add_topic("/x", "std_msgs/msg/Float64MultiArray")
     t0 = time.perf_counter()
-    for i in range(n):
-        w.write("/x", data, i)
+    if batch:
+        for start in range(0, n, batch):
+            w.write_many([(info, data, i, i) for i in range(start, min(n, start + batch))])
+    else:
+        for i in range(n):
+            w.write("/x", data, i)
     w.close()
     dt = time.perf_counter() - t0
     return n / dt, n * len(data) / dt / 1e6
@@ -218,9 +227,11 @@ def main(argv=None):
                       flush=True)
         if "recorder" in args.only:
             for comp in ("none", "zstd"):
-                rate, mbs = writer_only(tmp, comp)
-                print(f"| bag writer alone, {comp}, 144 B messages | {rate:,.0f} msg/s, "
-                      f"{mbs:.1f} MB/s |", flush=True)
+                for batch in (0, 100):
+                    rate, mbs = writer_only(tmp, comp, batch=batch)
+                    how = f"write_many of {batch}" if batch else "write one by one"
+                    print(f"| bag writer alone, {comp}, 144 B messages, {how} | "
+                          f"{rate:,.0f} msg/s, {mbs:.1f} MB/s |", flush=True)
             for size, n, rates in ((16, 60000, (10000, 20000, 30000, 40000, 0)),
                                    (1250, 10000, (5000, 0))):
                 for rate in rates:

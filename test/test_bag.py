@@ -76,6 +76,52 @@ def test_writer_bag_opens_with_rosbags(tmp_path):
     assert info["relative_file_paths"] == ["b_0.mcap"] and info["message_count"] == 50
 
 
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_batched_writes_give_the_file_mcap_add_message_writes(tmp_path, compression):
+    """write_many packs records itself: the file must be byte for byte the one mcap's own
+    add_message writes, over several chunks (small ones, messages larger than a chunk, log
+    times out of order, a flush in between), and read back whole by rosbags."""
+    rng = np.random.default_rng(7)
+    topics = [("/a", "std_msgs/msg/Float64MultiArray"), ("/b", "std_msgs/msg/Float64MultiArray"),
+              ("/clock", "rosgraph_msgs/msg/Clock")]
+    batches = []
+    t = 0
+    for _ in range(60):
+        batch = []
+        for _ in range(int(rng.integers(0, 80))):
+            t += int(rng.integers(-3, 10)) * 1000
+            topic = int(rng.integers(0, 3))
+            # Every size up to 200 B, so that chunk ends fall on every byte offset; a few
+            # larger than a chunk.
+            size = int(rng.integers(0, 200)) if rng.random() < 0.98 else 3000
+            batch.append((topic, bytes(rng.integers(0, 256, size, dtype=np.uint8)),
+                          max(t, 0), max(t, 0) + 5))
+        batches.append(batch)
+    files = []
+    for fast in (True, False):
+        w = BagWriter(tmp_path / f"b{fast}", compression=compression, chunk_size=1024)
+        assert (w._chunks is not None) is True      # this mcap's writer has the fast path
+        if not fast:
+            w._chunks = None                         # mcap's add_message, message by message
+        infos = [w.add_topic(name, ty) for name, ty in topics]
+        for i, batch in enumerate(batches):
+            w.write_many([(infos[k], d, lt, pt) for k, d, lt, pt in batch])
+            if i == 30:
+                w.flush()
+        w.close()
+        files.append((tmp_path / f"b{fast}" / f"b{fast}_0.mcap").read_bytes())
+        assert [i.count for i in infos] == [sum(1 for b in batches for e in b if e[0] == k)
+                                            for k in range(3)]
+    assert files[0] == files[1]
+    n = sum(len(b) for b in batches)
+    with Reader(tmp_path / "bTrue") as reader:
+        got = [(c.topic, raw) for c, _, raw in reader.messages()]
+    assert len(got) == n
+    want = sorted(((topics[k][0], d, lt) for b in batches for k, d, lt, _ in b),
+                  key=lambda e: e[2])
+    assert sorted(d for _, d in got) == sorted(d for _, d, _ in want)
+
+
 def fill_disk(writer: BagWriter) -> None:
     """From now on the writer's file lives on a full disk (its descriptor points at /dev/full)."""
     import os

@@ -14,7 +14,7 @@ from rcl_interfaces.srv import SetParameters
 from std_msgs.msg import Int32
 
 from graphutil import next_domain
-from uw_manipulator.nodes._spin import WaitLoop
+from uw_manipulator.nodes._spin import WaitLoop, take_all
 
 
 @pytest.fixture
@@ -50,6 +50,39 @@ def test_subscription_gets_every_message_in_order(ctx):
     assert got == list(range(50))
     assert all(isinstance(b, bytes) for b in raw)
     loop.destroy()
+    node.destroy_node()
+
+
+def test_take_all_serves_a_burst_and_stops_at_a_subscription_destroyed_in_it(ctx):
+    """take_all hands every held message to the callback (with message info when the callback
+    takes it), and a callback that destroys its subscription ends the burst cleanly."""
+    node = rclpy.create_node("spin_take", context=ctx)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    seen, infos = [], []
+    sub_info = node.create_subscription(
+        Int32, "/t", lambda m, info: (seen.append(m.data), infos.append(info)), qos)
+    kept = []
+
+    def destroy_at_5(m):
+        kept.append(m.data)
+        if m.data == 5:
+            node.destroy_subscription(sub_gone)
+    sub_gone = node.create_subscription(Int32, "/t", destroy_at_5, qos)
+    pub = node.create_publisher(Int32, "/t", qos)
+    assert spin_until(WaitLoop(node), lambda: pub.get_subscription_count() == 2)
+    for k in range(20):
+        pub.publish(Int32(data=k))
+    end = time.monotonic() + 10
+    while len(seen) < 20 and time.monotonic() < end:
+        take_all(sub_info)
+    assert seen == list(range(20))
+    assert [i["publication_sequence_number"] for i in infos] == list(range(1, 21))
+    while not kept and time.monotonic() < end:
+        take_all(sub_gone)
+    while kept[-1] < 5 and time.monotonic() < end:
+        take_all(sub_gone)
+    assert kept == list(range(6))
+    assert take_all(sub_gone) == 0
     node.destroy_node()
 
 

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from uw_manipulator.bag import BagError
@@ -15,6 +19,99 @@ from uw_manipulator.bag.schema import message_definition, qos_yaml
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                "none": CompressionType.NONE}
+#: An MCAP Message record's opcode, length, channel id, sequence, log time and publish time.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = 22          # bytes of a Message record before its data
+_RECORD_HEAD = 9             # opcode and length of any record
+
+
+class _Index(MessageIndex):
+    """A chunk's message index for one channel, written with one ``struct`` call (mcap packs
+    two fields per message one by one when the chunk ends); the same bytes."""
+
+    def write(self, stream) -> None:
+        n = len(self.records)
+        stream.write(struct.pack(f"<BQHI{2 * n}Q", Opcode.MESSAGE_INDEX, 6 + 16 * n,
+                                 self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
+
+
+class _Chunks:
+    """Appends Message records to an ``mcap.writer.Writer``'s open chunk a batch at a time.
+
+    ``Writer.add_message`` builds a record object and packs five fields one by one for every
+    message: about 13 µs each here, more than the recorder's take of it.  This packs each
+    record with one ``struct`` call into the same chunk buffer, keeps the same message index
+    (:class:`_Index`), chunk times and statistics, updated once per run of messages that fit
+    the chunk, and finishes a chunk at the very message ``add_message`` would: the file is byte
+    for byte the one ``add_message`` writes (tested).  It reaches into the writer's private
+    state, so :meth:`usable` checks that state first and the bag writer falls back to
+    ``add_message`` when a future mcap moves it.
+    """
+
+    def __init__(self, writer: Writer, chunk_size: int):
+        self.w = writer
+        self.chunk_size = chunk_size
+
+    @staticmethod
+    def usable(writer: Writer) -> bool:
+        cb = getattr(writer, "_Writer__chunk_builder", None)
+        return (cb is not None and hasattr(writer, "_Writer__statistics")
+                and hasattr(writer, "_Writer__maybe_finalize_chunk")
+                and hasattr(cb, "record_writer") and hasattr(cb.record_writer, "_buffer")
+                and hasattr(cb, "message_indices") and hasattr(cb, "num_messages")
+                and hasattr(cb, "message_start_time") and hasattr(cb, "message_end_time"))
+
+    def add(self, entries) -> None:
+        """Append ``(topic info, data, log_time, publish_time)`` entries (a sequence) in order;
+        counts each topic's messages in ``info.count`` (the record's sequence number)."""
+        w = self.w
+        stats = w._Writer__statistics
+        counts = stats.channel_message_counts
+        cb = w._Writer__chunk_builder
+        pack = _MESSAGE_HEAD.pack
+        opcode = Opcode.MESSAGE
+        limit = self.chunk_size
+        i, n = 0, len(entries)
+        while i < n:
+            # One run: the messages up to the one that fills the open chunk.
+            buf = cb.record_writer._buffer
+            write = buf.write
+            indices = cb.message_indices
+            offset = buf.tell()
+            first = i
+            lo = hi = entries[i][2]
+            while i < n:
+                info, data, log_time, publish_time = entries[i]
+                cid = info.channel_id
+                index = indices.get(cid)
+                if index is None:
+                    index = indices[cid] = _Index(channel_id=cid, records=[])
+                index.records.append((log_time, offset))
+                size = _MESSAGE_FIXED + len(data)
+                write(pack(opcode, size, cid, info.count, log_time, publish_time))
+                write(data)
+                info.count += 1
+                counts[cid] += 1
+                if log_time < lo:
+                    lo = log_time
+                elif log_time > hi:
+                    hi = log_time
+                offset += _RECORD_HEAD + size
+                i += 1
+                if offset > limit:
+                    break
+            k = i - first
+            cb.message_start_time = lo if cb.num_messages == 0 else min(cb.message_start_time,
+                                                                         lo)
+            cb.message_end_time = max(cb.message_end_time, hi)
+            cb.num_messages += k
+            stats.message_start_time = lo if stats.message_count == 0 else min(
+                stats.message_start_time, lo)
+            stats.message_end_time = max(stats.message_end_time, hi)
+            stats.message_count += k
+            if offset > limit:
+                w._Writer__maybe_finalize_chunk()    # a new chunk: a new builder buffer
 
 
 @dataclass
@@ -73,6 +170,8 @@ class BagWriter:
         self._writer = Writer(self._fh, chunk_size=self.chunk_size,
                               compression=COMPRESSION[self.compression])
         self._writer.start(profile="ros2", library="uw_manipulator")
+        self._chunks = (_Chunks(self._writer, self.chunk_size) if _Chunks.usable(self._writer)
+                        else None)
         self._schemas: dict[str, int] = {}
         self.t_first: int | None = None
         self.t_last = 0
@@ -130,20 +229,22 @@ class BagWriter:
         BagError
             When the file system refuses the data.
         """
-        add = self._writer.add_message
-        t_first, t_last = self.t_first, self.t_last
+        if not entries:
+            return
+        times = [e[2] for e in entries]
+        lo, hi = min(times), max(times)
+        self.t_first = lo if self.t_first is None else min(self.t_first, lo)
+        self.t_last = max(self.t_last, hi)
         try:
+            if self._chunks is not None:
+                self._chunks.add(entries)
+                return
+            add = self._writer.add_message
             for info, data, log_time, publish_time in entries:
                 add(info.channel_id, log_time, data, publish_time, info.count)
                 info.count += 1
-                if t_first is None or log_time < t_first:
-                    t_first = log_time
-                if log_time > t_last:
-                    t_last = log_time
         except OSError as exc:
             raise self._failed(exc) from None
-        finally:
-            self.t_first, self.t_last = t_first, t_last
 
     def flush(self):
         """Push the open chunk to disk (crash safety) and refresh metadata.yaml."""

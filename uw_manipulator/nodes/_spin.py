@@ -45,28 +45,32 @@ def _drive(coro) -> None:
         raise RuntimeError("a callback awaited a future; WaitLoop runs synchronous callbacks")
 
 
-def take_one(sub) -> bool:
-    """Take one message from subscription ``sub`` and run its callback; False when there was
-    none (or the subscription is gone)."""
-    try:
-        taken = sub.handle.take_message(sub.msg_type, sub.raw)
-    except InvalidHandle:
-        return False
-    if taken is None:
-        return False
-    if sub._callback_type is Subscription.CallbackType.MessageOnly:
-        sub.callback(taken[0])
-    else:
-        sub.callback(*taken)
-    return True
-
-
 def take_all(sub, limit: int = 100_000) -> int:
     """Run ``sub``'s callback on every message it holds (at most ``limit``); how many.
 
-    A wake-up then serves a whole burst: one wait per burst instead of one per message."""
+    A wake-up then serves a whole burst: one wait per burst instead of one per message.  The
+    loop looks everything up once: per message it is a take and a call (a recorder takes tens
+    of thousands a second).  A callback that destroys the subscription ends it."""
+    try:
+        take = sub.handle.take_message
+    except InvalidHandle:
+        return 0
+    msg_type, raw, callback = sub.msg_type, sub.raw, sub.callback
+    message_only = sub._callback_type is Subscription.CallbackType.MessageOnly
     n = 0
-    while n < limit and take_one(sub):
+    while n < limit:
+        try:
+            taken = take(msg_type, raw)
+        except (InvalidHandle, _rclpy.RCLError):
+            if sub.handle.pointer == 0:     # destroyed (by the callback): the burst ends
+                break
+            raise
+        if taken is None:
+            break
+        if message_only:
+            callback(taken[0])
+        else:
+            callback(*taken)
         n += 1
     return n
 

@@ -217,6 +217,7 @@ class RecorderNode(SchemaNode):
         log_clock = self.log_clock
         keep = []
         have_clock = names.CLOCK in self.topics
+        node_now = None              # read once per batch: it costs more than the rest
         for item in pending:
             entry, data, src, stamp, since = item
             if (have_clock and not force and not log_clock.settled(src)
@@ -225,7 +226,9 @@ class RecorderNode(SchemaNode):
                 continue
             sent = log_clock.sent_time(src) if have_clock else None
             if sent is None:                 # no tick (yet, or at all): the node's clock
-                sent = self.get_clock().now().nanoseconds
+                if node_now is None:
+                    node_now = self.get_clock().now().nanoseconds
+                sent = node_now
             out.append((entry.info, data, log_clock.log_time(sent, stamp), src))
         return keep
 
