@@ -377,12 +377,17 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_pat
                            "duration": 0.0, "startup_subscribers": 2}})))
     probe.wait_for_messages("/joint_states", JointState, 150)
     first.signal(signal.SIGINT)                 # stopped, not finished: the others stay
-    assert first.wait(60) == 0, first.text()
+    # The probe keeps taking while it waits: a reader history left to fill up (the first run
+    # goes on until its SIGINT is handled) cost the second run's last states once (191/200).
+    assert probe.spin_until(lambda: first.popen.poll() is not None, 60), first.text()
+    assert first.wait(1) == 0, first.text()
     second = graph.node("plant", "--params-file", PAPER, "--params-file",
                         str(graphspec.write_overlay(tmp_path / "p2.yaml", {"plant": {
                             "duration": 0.2, "startup_subscribers": 2}})))
-    for name, p in (("plant", second), ("trajectory", traj), ("fsmc_controller", ctrl)):
-        assert p.wait(120) == 0, f"{name}: {p.text()}"
+    procs = (("plant", second), ("trajectory", traj), ("fsmc_controller", ctrl))
+    assert probe.spin_until(lambda: all(p.popen.poll() is not None for _, p in procs), 120)
+    for name, p in procs:
+        assert p.wait(1) == 0, f"{name}: {p.text()}"
     assert "a new run, controller reset" in ctrl.text()
     assert "a new run, starting over" in traj.text()
     # Everything both runs sent is in our queues: take it all, then cut at the time jump.
