@@ -51,6 +51,10 @@ class StateWatch:
         from uw_manipulator.nodes._spin import WaitLoop
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        # Our nodes' discovery timing (announcements every 0.5 s, not Fast DDS's 3 s): a plant
+        # that waits for this watch would otherwise wait up to 3 s for it to show.
+        from uw_manipulator.nodes._boot import use_fastdds_profile
+        use_fastdds_profile()
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node(f"bench_watch_{os.getpid()}", context=self.context,

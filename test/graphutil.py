@@ -73,6 +73,8 @@ def graph_env(domain: int) -> dict:
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0",
                RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    # No warm server (a user's at the default socket) unless a test starts its own.
+    env["UW_MANIPULATOR_SERVER"] = ""
     return env
 
 

@@ -290,6 +290,15 @@ def cmd_paper(args) -> int:
     return 0
 
 
+def cmd_serve(args) -> int:
+    """A warm server for the graphs of later commands, until Ctrl-C or SIGTERM."""
+    from uw_manipulator.paths import default_server_socket
+    # What a graph's own zygote gets from the launcher's environment: no BLAS threads.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from uw_manipulator.nodes import _server
+    return _server.serve(args.socket or default_server_socket())
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uw-manipulator", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -368,6 +377,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help="graphs run at once, each on its own ROS domain (default: 2 on a "
                          "machine with 2 cores or more); results do not depend on it")
     sp.set_defaults(func=cmd_paper)
+
+    sp = sub.add_parser("serve", help="keep the nodes' imports warm for later run and paper "
+                                      "commands (until Ctrl-C)",
+                        description="Preload what every node process imports once and keep "
+                                    "a graph's processes waiting; run and paper then start "
+                                    "their nodes from it (UW_MANIPULATOR_SERVER=SOCKET, or the "
+                                    "default socket; UW_MANIPULATOR_SERVER= uses none). A "
+                                    "server whose code differs from the command's is not used.")
+    sp.add_argument("--socket", metavar="PATH", help="Unix socket to listen on (default: "
+                                                     "$XDG_RUNTIME_DIR/uw_manipulator/server.sock"
+                                                     " or /tmp/uw_manipulator-UID/server.sock)")
+    sp.set_defaults(func=cmd_serve)
 
     # Parameter studies (INTERFACES.md, Studies; README, Studies).
     for name, func, text in (("sweep", cmd_sweep, "parameter study: controllers x samples of a "

@@ -16,13 +16,15 @@ import json
 import os
 import select
 import signal
+import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from uw_manipulator import graphspec, names
+from uw_manipulator import graphspec, names, paths
+from uw_manipulator.nodes._zygote import die_with_parent
 
 #: How long the other nodes of a finished run get to exit by themselves (s): they leave once
 #: their last messages are acknowledged, the recorder once it has written them.
@@ -31,16 +33,10 @@ FINISH_GRACE_S = 20.0
 STOP_TIMEOUT_S = 15.0
 POLL_S = 0.02
 RUN_DIR_ENV = "UW_GRAPH_RUN_DIR"
-
-
-def _die_with_parent():
-    """In the child: get SIGTERM if the launching process dies (Linux), so a killed
-    ``uw-manipulator run`` leaves no graph behind in its separate process group."""
-    try:
-        import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+#: In a run directory: the processes of a graph forked by a warm server (pid, start time).
+PIDS_FILE = "processes"
+#: Longest wait for a warm server's answer (s); then the graph gets a zygote of its own.
+SERVER_TIMEOUT_S = 10.0
 
 
 def graph_processes(run_dir) -> list[int]:
@@ -48,6 +44,14 @@ def graph_processes(run_dir) -> list[int]:
     environment (``UW_GRAPH_RUN_DIR``), so tools and tests find what a run left behind."""
     tag = f"{RUN_DIR_ENV}={os.path.realpath(run_dir)}".encode()
     out = []
+    try:
+        with open(Path(run_dir) / PIDS_FILE) as fh:
+            for line in fh:
+                pid, start = line.split()
+                if _start_time(int(pid)) == start and not _zombie(int(pid)):
+                    out.append(int(pid))
+    except (OSError, ValueError):
+        pass
     for d in os.listdir("/proc"):
         if not d.isdigit():
             continue
@@ -55,13 +59,34 @@ def graph_processes(run_dir) -> list[int]:
             with open(f"/proc/{d}/environ", "rb") as fh:
                 if tag not in fh.read().split(b"\0"):
                     continue
-            with open(f"/proc/{d}/stat") as fh:
-                if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
-                    continue                # exited, not yet reaped
+            if _zombie(int(d)):
+                continue                    # exited, not yet reaped
         except OSError:
             continue
-        out.append(int(d))
+        if int(d) not in out:
+            out.append(int(d))
     return out
+
+
+def _stat_fields(pid: int) -> list[str]:
+    with open(f"/proc/{pid}/stat") as fh:
+        return fh.read().rsplit(")", 1)[1].split()
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        return _stat_fields(pid)[0] == "Z"
+    except OSError:
+        return True
+
+
+def _start_time(pid: int) -> str:
+    """The start time of process ``pid`` (clock ticks since boot; tells a pid reused later
+    from the process noted), "" when it is gone."""
+    try:
+        return _stat_fields(pid)[19]
+    except (OSError, IndexError):
+        return ""
 
 
 def node_command(exe: str, ros_args=()) -> list[str]:
@@ -150,49 +175,178 @@ class ForkedProcess:
             pass
 
 
+class _HandlerProcess:
+    """A warm server's graph handler (:mod:`uw_manipulator.nodes._server`), with the part of
+    :class:`subprocess.Popen`'s interface :class:`Zygote` uses: it is not our child, so it has
+    ended when its connection has (it closes it as it leaves), which ``pump`` (the Zygote's
+    reading of the connection) finds out."""
+
+    def __init__(self, pid: int, pump):
+        self.pid, self._pump = pid, pump
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.returncode is None:
+            if end is not None and time.monotonic() >= end:
+                raise subprocess.TimeoutExpired("graph handler", timeout)
+            self._pump(POLL_S)
+        return self.returncode
+
+    def send_signal(self, sig) -> None:
+        try:
+            os.kill(self.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _connect_server(path: str) -> tuple[socket.socket | None, dict | None, str]:
+    """Connect to the warm server at ``path``: (socket, its ready message, "") or
+    (None, None, why not)."""
+    try:
+        owner = os.stat(path).st_uid
+    except OSError as exc:
+        return None, None, f"cannot use the server at {path}: {exc.strerror}"
+    if owner != os.getuid():
+        # It would get this command's environment and run its nodes as another user.
+        return None, None, f"the server socket {path} belongs to another user"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(SERVER_TIMEOUT_S)
+    try:
+        sock.connect(path)
+        sock.sendall((json.dumps({"hello": paths.code_signature()}) + "\n").encode())
+        data = b""
+        while not data.endswith(b"\n"):
+            chunk = sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("it closed the connection")
+            data += chunk
+        first, _, rest = data.partition(b"\n")
+        reply = json.loads(first)
+    except (OSError, ValueError) as exc:
+        sock.close()
+        return None, None, f"cannot use the server at {path}: {exc}"
+    if "error" in reply:
+        sock.close()
+        return None, None, reply["error"]
+    reply["_rest"] = rest
+    return sock, reply, ""
+
+
 class Zygote:
     """One warm process that forks the graph's node processes (see
     :mod:`uw_manipulator.nodes._zygote`): the imports and kernel loading of every node are paid
-    once per graph instead of once per node."""
+    once per graph instead of once per node.
 
-    def __init__(self, run_dir: Path, env: dict, pgid: int | None):
-        log = open(run_dir / "zygote.log", "w")
-        kw = {"process_group": 0 if pgid is None else pgid}
-        self.popen = subprocess.Popen([sys.executable, "-u", "-m", "uw_manipulator.nodes._zygote"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
-                                      env=env, preexec_fn=_die_with_parent, **kw)
-        log.close()
+    With ``server`` (a socket path), a warm server's graph handler takes that part
+    (:mod:`uw_manipulator.nodes._server`) and nothing is imported here at all; when the server
+    cannot be used (:attr:`note` says why), the graph gets a zygote of its own as without one.
+    """
+
+    def __init__(self, run_dir: Path, env: dict, pgid: int | None, server: str | None = None):
         self.log = run_dir / "zygote.log"
-        os.set_blocking(self.popen.stdout.fileno(), False)
         self.children: dict[str, ForkedProcess] = {}
         self._buf = b""
         self.error = ""
+        self.note = ""
         #: We ended it to stop nodes it had not forked yet: those never ran, and that is no
         #: failure.
         self.taken_down = False
+        self._env = env
+        self._sock = None
+        self._pids = run_dir / PIDS_FILE
+        if server is not None and pgid is None:
+            sock, reply, self.note = _connect_server(server)
+            if sock is not None:
+                self._sock = sock
+                sock.setblocking(False)
+                self._buf = reply["_rest"]
+                self.popen = _HandlerProcess(int(reply["pgid"]), self.pump)
+                self.log.write_text(f"graph handler {reply['pgid']} of the server at "
+                                    f"{server}\n")
+                self._record_pid(self.popen.pid)
+                return
+        log = open(self.log, "w")
+        kw = {"process_group": 0 if pgid is None else pgid}
+        self.popen = subprocess.Popen([sys.executable, "-u", "-m", "uw_manipulator.nodes._zygote"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                      env=env, preexec_fn=die_with_parent, **kw)
+        log.close()
+        os.set_blocking(self.popen.stdout.fileno(), False)
+
+    @property
+    def via_server(self) -> bool:
+        return self._sock is not None
+
+    def _record_pid(self, pid: int) -> None:
+        """Note a process of the graph in the run directory (:func:`graph_processes` finds
+        it there: a process forked by a server does not carry our environment in
+        ``/proc/PID/environ``)."""
+        try:
+            with open(self._pids, "a") as fh:
+                fh.write(f"{pid} {_start_time(pid)}\n")
+        except OSError:
+            pass
+
+    def _send(self, data: bytes) -> None:
+        if self._sock is not None:
+            self._sock.setblocking(True)
+            try:
+                self._sock.sendall(data)
+            finally:
+                self._sock.setblocking(False)
+        else:
+            self.popen.stdin.write(data)
+            self.popen.stdin.flush()
 
     def request(self, name: str, exe: str, argv, log: Path, env: dict | None = None,
                 session: bool = False) -> ForkedProcess:
         """Ask for node ``exe`` as process ``name`` (unique); ``env``: variables set in the
         child; ``session``: in a process group of its own."""
         proc = self.children[name] = ForkedProcess(self, name)
-        line = json.dumps({"name": name, "exe": exe, "argv": list(argv), "log": str(log),
-                           "env": env or {}, "session": session})
-        self.popen.stdin.write((line + "\n").encode())
-        self.popen.stdin.flush()
+        req = {"name": name, "exe": exe, "argv": list(argv), "log": str(log),
+               "env": env or {}, "session": session}
+        if self._sock is not None:
+            # The server's processes started elsewhere: ours is the environment and the
+            # directory a node of this command runs in.
+            req.update(environ=dict(self._env), cwd=os.getcwd())
+        self._send((json.dumps(req) + "\n").encode())
         return proc
 
     def close_requests(self) -> None:
-        self.popen.stdin.close()
+        if self._sock is not None:
+            self._send(b'{"done": true}\n')    # the connection stays: closing it ends the nodes
+        else:
+            self.popen.stdin.close()
+
+    def _read(self) -> bytes | None:
+        if self._sock is not None:
+            try:
+                chunk = self._sock.recv(65536)
+            except BlockingIOError:
+                return None
+            except OSError:
+                chunk = b""
+            if not chunk:
+                self.popen.returncode = 0       # the handler has left
+            return chunk
+        try:
+            return self.popen.stdout.read()
+        except (OSError, ValueError):
+            return None
 
     def pump(self, wait: float = 0.0) -> None:
         """Take the zygote's reports that have arrived (waiting up to ``wait`` s for one)."""
-        if wait > 0:
-            select.select([self.popen.stdout], [], [], wait)
-        try:
-            chunk = self.popen.stdout.read()
-        except (OSError, ValueError):
-            chunk = None
+        if wait > 0 and self.popen.poll() is None:
+            select.select([self._sock if self._sock is not None else self.popen.stdout], [],
+                          [], wait)
+        chunk = self._read()
         if chunk:
             self._buf += chunk
         *lines, self._buf = self._buf.split(b"\n")
@@ -202,6 +356,8 @@ class Zygote:
             event = json.loads(line)
             if "started" in event:
                 self.children[event["started"]]._pid = event["pid"]
+                if self._sock is not None:
+                    self._record_pid(event["pid"])
             elif "exited" in event:
                 self.children[event["exited"]].returncode = event["code"]
             elif "error" in event:
@@ -214,6 +370,10 @@ class Zygote:
                         child.returncode = -signal.SIGKILL
                     else:           # never ran: a failure unless we took the zygote down
                         child.returncode = 0 if self.taken_down else 1
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
 
 
 @dataclass
@@ -229,7 +389,11 @@ class Graph:
     def start_forked(self, nodes) -> list[NodeProcess]:
         """Start the nodes ``[(name, exe, ros_args)]`` as children of one zygote."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.zygote = Zygote(self.run_dir, self.env, self.pgid)
+        self.zygote = Zygote(self.run_dir, self.env, self.pgid,
+                             server=paths.server_socket(self.env))
+        if self.zygote.note:
+            print(f"uw-manipulator: {self.zygote.note}; the nodes start without it",
+                  file=sys.stderr, flush=True)
         if self.pgid is None:
             self.pgid = self.zygote.popen.pid
         out = []
@@ -250,7 +414,7 @@ class Graph:
             kw = {"process_group": 0 if self.pgid is None else self.pgid}
             p = subprocess.Popen(node_command(exe, ros_args), stdout=fh,
                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env=self.env, preexec_fn=_die_with_parent, **kw)
+                                 env=self.env, preexec_fn=die_with_parent, **kw)
         if self.pgid is None:
             self.pgid = p.pid
         proc = NodeProcess(name, p, log)
@@ -326,6 +490,7 @@ class Graph:
         except subprocess.TimeoutExpired:
             self.zygote.popen.kill()
             self.zygote.popen.wait()
+        self.zygote.close()
 
     def codes(self) -> dict[str, int | None]:
         return {p.name: p.poll() for p in self.procs}

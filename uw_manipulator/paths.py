@@ -30,3 +30,34 @@ def config_file(name: str) -> Path:
             return cand
     raise FileNotFoundError(f"parameter file {name!r} not found (looked in the current directory "
                             "and the package's config/)")
+
+
+#: Socket of a warm server (``uw-manipulator serve``) that ``run`` and ``paper`` should use;
+#: empty: use none.  Unset: the default socket, if a server listens there.
+SERVER_ENV = "UW_MANIPULATOR_SERVER"
+
+
+def default_server_socket() -> str:
+    """The per-user socket path of ``uw-manipulator serve`` ($XDG_RUNTIME_DIR, else /tmp)."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime:
+        return os.path.join(runtime, PACKAGE, "server.sock")
+    return os.path.join("/tmp", f"{PACKAGE}-{os.getuid()}", "server.sock")
+
+
+def server_socket(env=None) -> str | None:
+    """The server socket a command started with environment ``env`` should try, or ``None``."""
+    env = os.environ if env is None else env
+    if SERVER_ENV in env:
+        return env[SERVER_ENV] or None
+    path = default_server_socket()
+    return path if os.path.exists(path) else None
+
+
+def code_signature() -> str:
+    """What a warm server's code must match a command's: the interpreter, where the package
+    is, the newest modification of its modules (a reinstall or an edit changes it), and the
+    RMW implementation asked for (a server's processes have loaded theirs already)."""
+    pkg = Path(__file__).resolve().parent
+    newest = max((p.stat().st_mtime_ns for p in pkg.rglob("*.py")), default=0)
+    return f"{sys.executable}|{pkg}|{newest}|{os.environ.get('RMW_IMPLEMENTATION', '')}"

@@ -29,12 +29,19 @@ import sys
 import time
 
 
-def _die_with_parent() -> None:
+def set_parent_death_signal(sig: int) -> None:
+    """Have the kernel send ``sig`` to this process when its parent dies (Linux; 0: never)."""
     try:
         import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, sig)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def die_with_parent() -> None:
+    """SIGTERM when the parent dies: a killed launcher (or graph handler) leaves no nodes
+    behind in their own process group."""
+    set_parent_death_signal(signal.SIGTERM)
 
 
 def preload() -> None:
@@ -55,8 +62,21 @@ def preload() -> None:
     model.torque_breakdown((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
     config.build_controller("fsmc", schema.node_params({}, "fsmc_controller")).warm_up()
     config.build_trajectory(schema.node_params({}, "trajectory")).evaluate(0.0)
+    warm_inspect_cache()
     if any("fastrtps" in line for line in open("/proc/self/maps")):
         raise RuntimeError("Fast DDS was loaded before the fork")
+
+
+def warm_inspect_cache() -> None:
+    """Fill ``inspect``'s module-by-file cache for every module loaded so far.
+
+    rclpy's logger finds its caller's module with ``inspect.getframeinfo``, whose first use
+    walks ``sys.modules`` and resolves every file's real path: 0.26 s in a node with numba
+    loaded, at its first log line.  Done here once, the forks inherit the cache and a node's
+    first lookup only adds the modules it imported itself."""
+    import inspect
+
+    inspect.getframeinfo(sys._getframe())
 
 
 def emit(event: dict) -> None:
@@ -72,10 +92,15 @@ def child(request: dict) -> None:
         # A stop from now on ends the child with exit 0, as one in the node's imports does.
         signal.signal(signal.SIGINT, _boot._stop)
         signal.signal(signal.SIGTERM, _boot._stop)
-        _die_with_parent()
+        die_with_parent()
         if request.get("session"):
             os.setsid()                 # a process group of its own, to be ended by its id
+        if "environ" in request:        # from a warm server: the launching command's own
+            os.environ.clear()
+            os.environ.update(request["environ"])
         os.environ.update(request.get("env") or {})
+        if request.get("cwd"):
+            os.chdir(request["cwd"])
         fd = os.open(request["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, 1)
         os.dup2(fd, 2)
@@ -94,50 +119,103 @@ def child(request: dict) -> None:
     _boot.end_process(0)
 
 
+class Requests:
+    """The zygote's side of the protocol on one input stream: requests in, one fork each, and
+    the reports out through ``emit``.
+
+    ``fork(request)`` makes the node process and returns its pid (:func:`fork_child` here; a
+    warm server hands the request to a child it forked before).  The input ends with end of
+    file, or with a ``{"done": true}`` line when the stream stays open (a socket; with
+    ``eof_ends_nodes`` its end of file means the launcher is gone, and the nodes running then
+    get SIGTERM, as they do from their parent-death signal when a launcher's own zygote
+    dies)."""
+
+    def __init__(self, fd: int, emit_fn, fork, eof_ends_nodes: bool = False):
+        self.fd, self.emit, self.fork = fd, emit_fn, fork
+        self.eof_ends_nodes = eof_ends_nodes
+        self.running: dict[int, str] = {}
+        self.open = True
+        self.done = False
+        self._pending = b""
+
+    def take(self, timeout: float) -> None:
+        """Read what has come (waiting up to ``timeout`` s) and fork for every request."""
+        ready, _, _ = select.select([self.fd], [], [], timeout)
+        if not ready:
+            return
+        try:
+            chunk = os.read(self.fd, 65536)
+        except ConnectionError:
+            chunk = b""
+        if not chunk:
+            self.open = False
+            self.done = True
+            if self.eof_ends_nodes:
+                self.end_nodes()
+        self._pending += chunk
+        *lines, self._pending = self._pending.split(b"\n")
+        for line in lines:
+            if not line.strip():
+                continue
+            req = json.loads(line)
+            if req.get("done"):
+                self.done = True
+                continue
+            sys.stdout.flush()
+            sys.stderr.flush()
+            pid = self.fork(req)
+            self.running[pid] = req["name"]
+            self.emit({"started": req["name"], "pid": pid})
+
+    def end_nodes(self) -> None:
+        """The launcher is gone while nodes run: end them as its death would have (SIGTERM)."""
+        for pid in list(self.running):
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+    def reap(self) -> None:
+        """Report every node that has exited."""
+        while self.running:
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                self.running.clear()
+                return
+            if pid == 0:
+                return
+            name = self.running.pop(pid, None)
+            if name is not None:
+                self.emit({"exited": name, "code": os.waitstatus_to_exitcode(status)})
+
+    def serve(self) -> None:
+        """Until the input has ended and every node has been reported."""
+        while (self.open and not self.done) or self.running:
+            if self.open:
+                self.take(0.02)
+            else:
+                time.sleep(0.02)
+            self.reap()
+
+
+def fork_child(request: dict) -> int:
+    pid = os.fork()
+    if pid == 0:
+        child(request)
+    return pid
+
+
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+    die_with_parent()
     try:
         preload()
     except Exception as exc:
         emit({"error": f"preloading the nodes failed: {exc!r}"})
         return 1
-    running: dict[int, str] = {}
-    pending = b""
     stdin = sys.stdin.buffer.raw if hasattr(sys.stdin.buffer, "raw") else sys.stdin.buffer
-    open_ = True
-    while open_ or running:
-        if open_:
-            ready, _, _ = select.select([stdin], [], [], 0.02)
-            if ready:
-                chunk = os.read(stdin.fileno(), 65536)
-                if not chunk:
-                    open_ = False
-                pending += chunk
-                *lines, pending = pending.split(b"\n")
-                for line in lines:
-                    if line.strip():
-                        req = json.loads(line)
-                        sys.stdout.flush()
-                        sys.stderr.flush()
-                        pid = os.fork()
-                        if pid == 0:
-                            child(req)
-                        running[pid] = req["name"]
-                        emit({"started": req["name"], "pid": pid})
-        else:
-            time.sleep(0.02)
-        while running:
-            try:
-                pid, status = os.waitpid(-1, os.WNOHANG)
-            except ChildProcessError:
-                running.clear()
-                break
-            if pid == 0:
-                break
-            name = running.pop(pid, None)
-            if name is not None:
-                emit({"exited": name, "code": os.waitstatus_to_exitcode(status)})
+    Requests(stdin.fileno(), emit, fork_child).serve()
     return 0
 
 

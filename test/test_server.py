@@ -1,0 +1,189 @@
+"""``uw-manipulator serve``: graphs started from a warm server are the same runs, end the same
+way, and leave nothing behind; a server whose code differs is not used."""
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import pytest
+from sensor_msgs.msg import JointState
+
+from conftest import REPO
+from graphutil import Proc, wait_until
+from uw_manipulator import paths
+from uw_manipulator.bag import read_metadata, read_run
+from uw_manipulator.launcher import graph_processes
+
+PAPER = str(REPO / "config" / "paper.yaml")
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    if int(fh.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except OSError:
+                pass
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+class Server:
+    """A server of the test's own (a short socket path: Unix sockets allow 107 bytes), in a
+    process group of its own; :meth:`close` ends it and anything it forked, by their ids."""
+
+    def __init__(self, env: dict):
+        self.dir = tempfile.mkdtemp(prefix="uws", dir="/tmp")
+        self.socket = os.path.join(self.dir, "s.sock")
+        self.log = Path(self.dir) / "serve.log"
+        with open(self.log, "w") as fh:
+            self.popen = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "serve",
+                                           "--socket", self.socket], env=env, stdout=fh,
+                                          stderr=subprocess.STDOUT, start_new_session=True)
+        assert wait_until(lambda: os.path.exists(self.socket), 120), self.log.read_text()
+        # Its first handler and the processes waiting in it: ready when all are forked.
+        assert wait_until(lambda: any(len(children_of(h)) == 4
+                                      for h in children_of(self.popen.pid)), 60)
+
+    def family(self) -> list[int]:
+        out, todo = [], [self.popen.pid]
+        while todo:
+            kids = children_of(todo.pop())
+            out += kids
+            todo += kids
+        return out
+
+    def close(self) -> None:
+        left = self.family()
+        if self.popen.poll() is None:
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self.popen.wait()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+@pytest.fixture
+def server(graph):
+    s = Server(graph.env)
+    graph.env["UW_MANIPULATOR_SERVER"] = s.socket
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def test_a_run_from_the_server_equals_simulate_and_the_server_serves_the_next(graph, server,
+                                                                            tmp_path):
+    from test_graph import assert_equal_runs, offline
+
+    for k in range(2):
+        bag, logs = tmp_path / f"bag{k}", tmp_path / f"logs{k}"
+        r = graph.cli("run", "--controller", "fsmc", "--params", PAPER, "--duration", "0.3",
+                      "--bag", str(bag), "--log-dir", str(logs))
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "start without it" not in r.stderr
+        # Forked by the server's handler (the launcher notes those processes) ...
+        assert len((logs / "processes").read_text().split("\n")) >= 5
+        assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
+        # ... the same run, to the bit, and nothing of it left.
+        assert_equal_runs(read_run(bag), offline("fsmc", [PAPER], 0.3))
+        assert wait_until(lambda: not graph_processes(logs), 10), graph_processes(logs)
+    assert server.popen.poll() is None
+
+
+def test_the_server_ends_with_sigterm_and_takes_its_waiting_processes(server):
+    waiting = server.family()
+    assert len(waiting) == 5                  # a handler and its four waiting processes
+    os.killpg(server.popen.pid, signal.SIGTERM)
+    assert server.popen.wait(30) == 0
+    assert not os.path.exists(server.socket)
+    assert wait_until(lambda: not any(alive(p) for p in waiting), 20), \
+        [p for p in waiting if alive(p)]
+
+
+def test_a_killed_command_takes_its_graph_with_it(graph, server, tmp_path):
+    logs = tmp_path / "logs"
+    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+                          "smc", "--no-bag", "--params", PAPER, "--duration", "0", "--log-dir",
+                          str(logs)], env=graph.env, start_new_session=True,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    (tmp_path / "cli.log").write_text("")
+    graph.procs.append(Proc(p, tmp_path / "cli.log"))
+    graph.probe().wait_for_messages("/joint_states", JointState)
+    nodes = graph_processes(logs)
+    assert len(nodes) == 4, nodes             # handler, plant, trajectory, controller
+    p.kill()
+    p.wait(10)
+    assert wait_until(lambda: not graph_processes(logs), 30), graph_processes(logs)
+    assert server.popen.poll() is None        # the server goes on
+
+
+def test_a_server_with_other_code_is_refused_and_not_used(graph, server, tmp_path):
+    """The real server refuses a hello with another signature; a launcher refused runs the
+    graph from a zygote of its own (a fake server here, answering as a stale one does)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.connect(server.socket)
+        s.sendall(json.dumps({"hello": "another build"}).encode() + b"\n")
+        reply = json.loads(s.makefile().readline())
+    assert "code differs" in reply["error"]
+
+    fake = os.path.join(server.dir, "fake.sock")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(fake)
+    listener.listen(1)
+
+    def answer():
+        conn, _ = listener.accept()
+        conn.makefile().readline()
+        conn.sendall(b'{"error": "server at fake: its code differs"}\n')
+        conn.close()
+    t = threading.Thread(target=answer, daemon=True)
+    t.start()
+    graph.env["UW_MANIPULATOR_SERVER"] = fake
+    logs = tmp_path / "logs"
+    r = graph.cli("run", "--controller", "smc", "--no-bag", "--params", PAPER, "--duration",
+                  "0.05", "--log-dir", str(logs))
+    listener.close()
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "its code differs; the nodes start without it" in r.stderr
+    assert not (logs / "processes").exists()
+
+
+def test_which_socket_a_command_tries(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    assert paths.default_server_socket() == str(tmp_path / "uw_manipulator" / "server.sock")
+    env = {"XDG_RUNTIME_DIR": str(tmp_path)}
+    assert paths.server_socket({**env, "UW_MANIPULATOR_SERVER": ""}) is None
+    assert paths.server_socket({**env, "UW_MANIPULATOR_SERVER": "/x.sock"}) == "/x.sock"
+    assert paths.server_socket(env) is None              # nothing listens at the default
+    (tmp_path / "uw_manipulator").mkdir()
+    (tmp_path / "uw_manipulator" / "server.sock").write_text("")
+    assert paths.server_socket(env) == paths.default_server_socket()
+
+
+def test_the_signature_follows_the_code_and_the_rmw(monkeypatch):
+    a = paths.code_signature()
+    assert a == paths.code_signature()
+    monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
+    assert paths.code_signature() != a
