@@ -187,3 +187,21 @@ def test_the_signature_follows_the_code_and_the_rmw(monkeypatch):
     assert a == paths.code_signature()
     monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
     assert paths.code_signature() != a
+
+
+def test_two_graphs_at_once_from_the_server(graph, server, tmp_path):
+    """`paper --jobs 2`: the first graph takes the ready handler, the second one made on the
+    spot; both runs recorded whole, on their own domains."""
+    from graphutil import next_domains
+
+    out = tmp_path / "paper"
+    r = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
+                  "s42_fsmc_1ms", "--no-animation", "--jobs", "2",
+                  "--domain-id", str(next_domains(2)))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "start without it" not in r.stderr
+    for run in ("s41_no_water", "s42_fsmc_1ms"):
+        meta = read_metadata(out / "bags" / run)
+        assert meta["custom_data"]["lost_messages_total"] == "0"
+        assert (out / "logs" / run / "processes").exists()
+    assert "Section 4.1" in (out / "report" / "metrics.md").read_text()

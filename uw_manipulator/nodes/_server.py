@@ -102,12 +102,15 @@ class _Handler:
     """A forked graph handler as the server sees it: its pid and the control socket through
     which it gets its connection."""
 
-    def __init__(self, listener: socket.socket):
+    def __init__(self, listener: socket.socket, conn: socket.socket | None = None):
         ours, theirs = socket.socketpair()
         pid = os.fork()
         if pid == 0:
-            ours.close()
-            listener.close()
+            # Neither the listener nor the connection being handed over (it comes through
+            # ``theirs``): a node process holding either would outlive its meaning.
+            for s in (ours, listener, conn):
+                if s is not None:
+                    s.close()
             _handler_main(theirs)       # never returns
         theirs.close()
         self.pid, self.ctrl = pid, ours
@@ -271,11 +274,11 @@ def serve(path: str, log=sys.stderr) -> int:
                     pass
                 conn.close()
                 continue
-            handler, ready = (ready or _Handler(listener)), None
+            handler, ready = (ready or _Handler(listener, conn)), None
             try:
                 handler.hand_over(conn)
             except OSError:                 # it died while waiting: one made on the spot
-                handler = _Handler(listener)
+                handler = _Handler(listener, conn)
                 handler.hand_over(conn)
             conn.close()
             busy.add(handler.pid)
