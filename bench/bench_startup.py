@@ -92,20 +92,21 @@ def main(argv=None) -> int:
                 walls.append(r["exit"])
             print(f"| `uw-manipulator {label} --controller fsmc --duration 1` | {fmt(firsts)} | "
                   f"{fmt(logged)} | {fmt(stops)} | {fmt(walls)} |", flush=True)
-            if server is not None and label == runs[-1][0]:
-                os.killpg(server.pid, signal.SIGTERM)
-                server.wait(30)
-                os.environ[SERVER_ENV] = ""
-    watch.close()
-    walls = []
-    for _ in range(args.repeat):
-        t0 = time.monotonic()
-        subprocess.run(cli("simulate", "--controller", "fsmc", "--params", paper,
-                           "--duration", "10"), env=env(), check=True,
-                       stdout=subprocess.DEVNULL)
-        walls.append(time.monotonic() - t0)
-    print(f"| `uw-manipulator simulate --controller fsmc --duration 10` (whole process) | | | | "
-          f"{fmt(walls)} |")
+        watch.close()
+        for label in ("simulate", "simulate, warm server") if args.server else ("simulate",):
+            os.environ[SERVER_ENV] = sock if "server" in label else ""
+            walls = []
+            for _ in range(args.repeat):
+                t0 = time.monotonic()
+                subprocess.run(cli("simulate", "--controller", "fsmc", "--params", paper,
+                                   "--duration", "10"), env=env(), check=True,
+                               stdout=subprocess.DEVNULL)
+                walls.append(time.monotonic() - t0)
+            print(f"| `uw-manipulator {label} --controller fsmc --duration 10` (whole process) "
+                  f"| | | | {fmt(walls)} |", flush=True)
+        if server is not None:
+            os.killpg(server.pid, signal.SIGTERM)
+            server.wait(30)
     return 0
 
 

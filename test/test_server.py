@@ -205,3 +205,25 @@ def test_two_graphs_at_once_from_the_server(graph, server, tmp_path):
         assert meta["custom_data"]["lost_messages_total"] == "0"
         assert (out / "logs" / run / "processes").exists()
     assert "Section 4.1" in (out / "report" / "metrics.md").read_text()
+
+
+def test_simulate_runs_in_the_server_with_the_same_output_and_exit_codes(graph, server,
+                                                                         tmp_path):
+    """`simulate` is run by a process of the server: the same file to the byte, the same
+    printout, errors and exit codes on the command's own streams, relative paths from the
+    command's directory."""
+    outs = {}
+    for where in (server.socket, ""):
+        graph.env["UW_MANIPULATOR_SERVER"] = where
+        out = tmp_path / f"run{bool(where)}.csv"
+        r = graph.cli("simulate", "--controller", "smc", "--params", PAPER, "--duration", "0.5",
+                      "--out", out.name, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert "running without it" not in r.stderr
+        outs[bool(where)] = (r.stdout.split(" in ")[0], out.read_bytes())
+        bad = graph.cli("simulate", "--controller", "smc", "--duration", "-1")
+        assert bad.returncode == 1 and "--duration must be > 0 s" in bad.stderr, bad.stderr
+    assert "running `simulate --controller smc" in server.log.read_text()
+    assert outs[True][1] == outs[False][1]
+    assert outs[True][0] == outs[False][0]          # "smc: 500 steps of 1 ms"
+    assert server.popen.poll() is None

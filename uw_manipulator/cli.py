@@ -290,6 +290,10 @@ def cmd_paper(args) -> int:
     return 0
 
 
+#: Commands a warm server runs in a process of its own (pure computation, no ROS graph).
+SERVED = ("simulate",)
+
+
 def cmd_serve(args) -> int:
     """A warm server for the graphs of later commands, until Ctrl-C or SIGTERM."""
     from uw_manipulator.paths import default_server_socket
@@ -435,6 +439,13 @@ def _main(argv=None) -> int:
     if rest and args.command not in ("node",):
         ap.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
+    if args.command in SERVED:
+        # A warm server runs it with everything loaded; None: there is none to use (or we
+        # are that server's process).
+        from uw_manipulator import serverlink
+        code = serverlink.run_command(argv)
+        if code is not None:
+            return code
     if args.command == "node":
         try:
             return cmd_node(args)

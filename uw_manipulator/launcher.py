@@ -16,14 +16,13 @@ import json
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from uw_manipulator import graphspec, names, paths
+from uw_manipulator import graphspec, names, paths, serverlink
 from uw_manipulator.nodes._zygote import die_with_parent
 
 #: How long the other nodes of a finished run get to exit by themselves (s): they leave once
@@ -35,8 +34,6 @@ POLL_S = 0.02
 RUN_DIR_ENV = "UW_GRAPH_RUN_DIR"
 #: In a run directory: the processes of a graph forked by a warm server (pid, start time).
 PIDS_FILE = "processes"
-#: Longest wait for a warm server's answer (s); then the graph gets a zygote of its own.
-SERVER_TIMEOUT_S = 10.0
 
 
 def graph_processes(run_dir) -> list[int]:
@@ -206,39 +203,6 @@ class _HandlerProcess:
         self.send_signal(signal.SIGKILL)
 
 
-def _connect_server(path: str) -> tuple[socket.socket | None, dict | None, str]:
-    """Connect to the warm server at ``path``: (socket, its ready message, "") or
-    (None, None, why not)."""
-    try:
-        owner = os.stat(path).st_uid
-    except OSError as exc:
-        return None, None, f"cannot use the server at {path}: {exc.strerror}"
-    if owner != os.getuid():
-        # It would get this command's environment and run its nodes as another user.
-        return None, None, f"the server socket {path} belongs to another user"
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.settimeout(SERVER_TIMEOUT_S)
-    try:
-        sock.connect(path)
-        sock.sendall((json.dumps({"hello": paths.code_signature()}) + "\n").encode())
-        data = b""
-        while not data.endswith(b"\n"):
-            chunk = sock.recv(65536)
-            if not chunk:
-                raise ConnectionError("it closed the connection")
-            data += chunk
-        first, _, rest = data.partition(b"\n")
-        reply = json.loads(first)
-    except (OSError, ValueError) as exc:
-        sock.close()
-        return None, None, f"cannot use the server at {path}: {exc}"
-    if "error" in reply:
-        sock.close()
-        return None, None, reply["error"]
-    reply["_rest"] = rest
-    return sock, reply, ""
-
-
 class Zygote:
     """One warm process that forks the graph's node processes (see
     :mod:`uw_manipulator.nodes._zygote`): the imports and kernel loading of every node are paid
@@ -262,7 +226,7 @@ class Zygote:
         self._sock = None
         self._pids = run_dir / PIDS_FILE
         if server is not None and pgid is None:
-            sock, reply, self.note = _connect_server(server)
+            sock, reply, self.note = serverlink.connect(server, "graph")
             if sock is not None:
                 self._sock = sock
                 sock.setblocking(False)

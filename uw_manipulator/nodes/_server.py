@@ -24,6 +24,11 @@ done the second already and wait for their request:
   launcher signals as it would its own zygote's; a launcher that dies (end of file on the
   connection) takes its nodes with it (SIGTERM), and a graph keeps running if the server stops.
 
+A launcher may also ask for a *command* (``{"want": "command"}``; ``uw-manipulator simulate``
+does, :func:`uw_manipulator.serverlink.run_command`): the server forks a process that takes the
+command's standard streams (passed over the socket), environment, directory and arguments, runs
+it with the compiled loops already loaded, and sends back its exit code.
+
 The waiting processes import rclpy but create no context: no DDS participant exists before a
 request says which domain and environment to use.
 """
@@ -186,6 +191,74 @@ def _run_connection(conn: socket.socket, waiting: list[tuple[int, int]]) -> None
     conn.close()
 
 
+def warm_commands() -> None:
+    """Load what ``uw-manipulator simulate`` runs: the compiled closed loop of every
+    controller (from numba's cache) and the modules around it."""
+    from uw_manipulator import cli, config, metrics, schema  # noqa: F401
+    from uw_manipulator.simulator import simulate_compiled
+
+    plant_p = schema.node_params({}, "plant")
+    for kind, node in names.CONTROLLERS.items():
+        simulate_compiled(config.build_plant(plant_p),
+                          config.build_controller(kind, schema.node_params({}, node)),
+                          config.build_trajectory(schema.node_params({}, "trajectory")),
+                          dt=plant_p["dt"], duration=2 * plant_p["dt"])
+    _zygote.warm_inspect_cache()
+
+
+def _command(conn: socket.socket, close=()) -> int:
+    """Fork a process that runs one command for the launcher at the other end of ``conn``
+    (:func:`uw_manipulator.serverlink.run_command`): with its standard streams, environment,
+    directory and arguments; it sends the exit code back.  The pid, to the server."""
+    pid = os.fork()
+    if pid:
+        return pid
+    code = 1
+    try:
+        for s in close:
+            s.close()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        _zygote.set_parent_death_signal(0)
+        conn.settimeout(None)
+        conn.sendall((json.dumps({"ready": True, "pid": os.getpid()}) + "\n").encode())
+        data, fds, _, _ = socket.recv_fds(conn, 1 << 16, 3)
+        while b"\n" not in data:
+            chunk = conn.recv(1 << 16)
+            if not chunk:
+                os._exit(1)
+            data += chunk
+        request = json.loads(data.partition(b"\n")[0])
+        print(f"uw-manipulator serve: running `{' '.join(request['argv'])}` (pid "
+              f"{os.getpid()})", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        for i, fd in enumerate(fds):
+            os.dup2(fd, i)
+            os.close(fd)
+        os.environ.clear()
+        os.environ.update(request["environ"])
+        os.chdir(request["cwd"])
+        sys.argv = ["uw-manipulator", *request["argv"]]
+        from uw_manipulator import cli
+        code = cli.main(request["argv"])
+    except SystemExit as exc:
+        from uw_manipulator.nodes._boot import exit_code
+        code = exit_code(exc)
+    except BaseException:
+        import traceback
+        traceback.print_exc()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    try:
+        conn.sendall((json.dumps({"exit": code}) + "\n").encode())
+    except OSError:
+        pass
+    os._exit(0)
+
+
 def _read_hello(conn: socket.socket) -> dict | None:
     conn.settimeout(HELLO_TIMEOUT_S)
     data = b""
@@ -236,6 +309,7 @@ def serve(path: str, log=sys.stderr) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         _zygote.preload()
+        warm_commands()
         listener = _listen(path)
     except (RuntimeError, OSError) as exc:
         print(f"uw-manipulator serve: error: {exc}", file=log)
@@ -272,6 +346,10 @@ def serve(path: str, log=sys.stderr) -> int:
                                  .encode())
                 except OSError:
                     pass
+                conn.close()
+                continue
+            if hello.get("want") == "command":
+                _command(conn, close=[listener] + ([ready.ctrl] if ready else []))
                 conn.close()
                 continue
             handler, ready = (ready or _Handler(listener, conn)), None
