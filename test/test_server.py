@@ -49,14 +49,17 @@ class Server:
     """A server of the test's own (a short socket path: Unix sockets allow 107 bytes), in a
     process group of its own; :meth:`close` ends it and anything it forked, by their ids."""
 
-    def __init__(self, env: dict):
+    def __init__(self, env: dict, cwd=None):
         self.dir = tempfile.mkdtemp(prefix="uws", dir="/tmp")
         self.socket = os.path.join(self.dir, "s.sock")
         self.log = Path(self.dir) / "serve.log"
+        # ``cwd``: where its commands start from (``-m`` imports the package found there
+        # first, and a server with another copy than the command's is refused).
         with open(self.log, "w") as fh:
             self.popen = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "serve",
                                            "--socket", self.socket], env=env, stdout=fh,
-                                          stderr=subprocess.STDOUT, start_new_session=True)
+                                          stderr=subprocess.STDOUT, start_new_session=True,
+                                          cwd=cwd)
         assert wait_until(lambda: os.path.exists(self.socket), 120), self.log.read_text()
         # Its first handler and the processes waiting in it: ready when all are forked.
         assert wait_until(lambda: any(len(children_of(h)) == 4
@@ -207,11 +210,19 @@ def test_two_graphs_at_once_from_the_server(graph, server, tmp_path):
     assert "Section 4.1" in (out / "report" / "metrics.md").read_text()
 
 
-def test_simulate_runs_in_the_server_with_the_same_output_and_exit_codes(graph, server,
-                                                                         tmp_path):
+def test_simulate_runs_in_the_server_with_the_same_output_and_exit_codes(graph, tmp_path):
     """`simulate` is run by a process of the server: the same file to the byte, the same
     printout, errors and exit codes on the command's own streams, relative paths from the
-    command's directory."""
+    command's directory (the server started elsewhere)."""
+    (tmp_path / "elsewhere").mkdir()
+    server = Server(graph.env, cwd=tmp_path / "elsewhere")
+    try:
+        check_simulate(graph, server, tmp_path)
+    finally:
+        server.close()
+
+
+def check_simulate(graph, server, tmp_path):
     outs = {}
     for where in (server.socket, ""):
         graph.env["UW_MANIPULATOR_SERVER"] = where
@@ -221,7 +232,7 @@ def test_simulate_runs_in_the_server_with_the_same_output_and_exit_codes(graph, 
         assert r.returncode == 0, r.stderr
         assert "running without it" not in r.stderr
         outs[bool(where)] = (r.stdout.split(" in ")[0], out.read_bytes())
-        bad = graph.cli("simulate", "--controller", "smc", "--duration", "-1")
+        bad = graph.cli("simulate", "--controller", "smc", "--duration", "-1", cwd=tmp_path)
         assert bad.returncode == 1 and "--duration must be > 0 s" in bad.stderr, bad.stderr
     assert "running `simulate --controller smc" in server.log.read_text()
     assert outs[True][1] == outs[False][1]

@@ -43,12 +43,15 @@ def graph_processes(run_dir) -> list[int]:
     out = []
     try:
         with open(Path(run_dir) / PIDS_FILE) as fh:
-            for line in fh:
-                pid, start = line.split()
-                if _start_time(int(pid)) == start and not _zombie(int(pid)):
-                    out.append(int(pid))
-    except (OSError, ValueError):
-        pass
+            lines = fh.read().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        fields = line.split()
+        if len(fields) == 2 and fields[0].isdigit():    # no start time: gone when noted
+            pid = int(fields[0])
+            if _start_time(pid) == fields[1] and not _zombie(pid):
+                out.append(pid)
     for d in os.listdir("/proc"):
         if not d.isdigit():
             continue
@@ -224,6 +227,7 @@ class Zygote:
         self.taken_down = False
         self._env = env
         self._sock = None
+        self.server = server
         self._pids = run_dir / PIDS_FILE
         if server is not None and pgid is None:
             sock, reply, self.note = serverlink.connect(server, "graph")
@@ -355,7 +359,8 @@ class Graph:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.zygote = Zygote(self.run_dir, self.env, self.pgid,
                              server=paths.server_socket(self.env))
-        if self.zygote.note:
+        if self.zygote.note and not serverlink.quiet_refusal(self.zygote.server,
+                                                             self.zygote.note):
             print(f"uw-manipulator: {self.zygote.note}; the nodes start without it",
                   file=sys.stderr, flush=True)
         if self.pgid is None:

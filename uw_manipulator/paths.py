@@ -57,7 +57,9 @@ def server_socket(env=None) -> str | None:
 def code_signature() -> str:
     """What a warm server's code must match a command's: the interpreter, where the package
     is, the newest modification of its modules (a reinstall or an edit changes it), and the
-    RMW implementation asked for (a server's processes have loaded theirs already)."""
+    RMW implementation and ROS prefixes asked for (a server's processes have loaded theirs
+    already)."""
     pkg = Path(__file__).resolve().parent
     newest = max((p.stat().st_mtime_ns for p in pkg.rglob("*.py")), default=0)
-    return f"{sys.executable}|{pkg}|{newest}|{os.environ.get('RMW_IMPLEMENTATION', '')}"
+    ros = "|".join(os.environ.get(k, "") for k in ("RMW_IMPLEMENTATION", "AMENT_PREFIX_PATH"))
+    return f"{sys.executable}|{pkg}|{newest}|{ros}"

@@ -60,6 +60,12 @@ def connect(path: str, want: str) -> tuple[socket.socket | None, dict | None, st
     return sock, reply, ""
 
 
+def quiet_refusal(path: str, note: str) -> bool:
+    """Whether not using the server at ``path`` goes unsaid: a socket left at the default
+    path by a server that is gone (nobody asked for it by name)."""
+    return (os.environ.get(paths.SERVER_ENV) is None and "Connection refused" in note)
+
+
 def run_command(argv: list[str]) -> int | None:
     """Run ``uw-manipulator ARGV`` in the warm server, if one is to be used; its exit code, or
     ``None`` to run it here.
@@ -72,22 +78,24 @@ def run_command(argv: list[str]) -> int | None:
         return None
     sock, reply, note = connect(path, "command")
     if sock is None:
-        print(f"uw-manipulator: {note}; running without it", file=sys.stderr, flush=True)
+        if note and not quiet_refusal(path, note):
+            print(f"uw-manipulator: {note}; running without it", file=sys.stderr, flush=True)
         return None
     pid = int(reply["pid"])
     request = {"argv": list(argv), "environ": {**os.environ, SERVED_ENV: "1"},
                "cwd": os.getcwd()}
     sys.stdout.flush()
     sys.stderr.flush()
-    socket.send_fds(sock, [(json.dumps(request) + "\n").encode()], [0, 1, 2])
 
     def forward(signum, frame):
         try:
             os.kill(pid, signum)
         except ProcessLookupError:
             pass
+    # Before the request goes: a Ctrl-C from then on is the command's.
     old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        socket.send_fds(sock, [(json.dumps(request) + "\n").encode()], [0, 1, 2])
         sock.settimeout(None)
         rest = reply["_rest"]
         while b"\n" not in rest:

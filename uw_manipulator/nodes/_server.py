@@ -86,9 +86,13 @@ def warm_node_imports() -> None:
 def _waiting_node(read_fd: int) -> None:
     """In a handler's child: import what every node imports, then wait for one request and
     become that node (never returns)."""
+    from uw_manipulator.nodes import _boot
+
     try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        # A stop before the request is taken (the node handed over mid-import) is a clean
+        # exit 0, as it is for a node in its start-up imports.
+        signal.signal(signal.SIGINT, _boot._stop)
+        signal.signal(signal.SIGTERM, _boot._stop)
         _zygote.set_parent_death_signal(signal.SIGTERM)
         warm_node_imports()
         data = b""
@@ -98,8 +102,12 @@ def _waiting_node(read_fd: int) -> None:
                 os._exit(0)             # not needed: the handler is done
             data += chunk
         os.close(read_fd)
+    except SystemExit:
+        _boot.end_process(0)
     except BaseException:
-        os._exit(1)
+        import traceback
+        traceback.print_exc()           # into the server's log
+        _boot.end_process(1)
     _zygote.child(json.loads(data))
 
 
@@ -121,8 +129,10 @@ class _Handler:
         self.pid, self.ctrl = pid, ours
 
     def hand_over(self, conn: socket.socket) -> None:
-        socket.send_fds(self.ctrl, [b"go"], [conn.fileno()])
-        self.ctrl.close()
+        try:
+            socket.send_fds(self.ctrl, [b"go"], [conn.fileno()])
+        finally:
+            self.ctrl.close()
 
     def dismiss(self) -> None:
         self.ctrl.close()               # end of file: the handler leaves, its children too
@@ -179,15 +189,35 @@ def _run_connection(conn: socket.socket, waiting: list[tuple[int, int]]) -> None
             pass                        # the launcher is gone; its nodes get SIGTERM
 
     def fork(request: dict) -> int:
-        if waiting:
+        while waiting:
             pid, w = waiting.pop(0)
-            os.write(w, (json.dumps(request) + "\n").encode())
-            os.close(w)
-            return pid
-        return _zygote.fork_child(request)     # more nodes than were waiting
+            try:
+                os.write(w, (json.dumps(request) + "\n").encode())
+                return pid
+            except OSError:             # it died waiting (its traceback is in the log)
+                continue
+            finally:
+                os.close(w)
+        # More nodes than were waiting: forked here, as a graph's zygote does.
+        pid = os.fork()
+        if pid == 0:
+            conn.close()                # the launcher must see our end of file, not theirs
+            _zygote.child(request)
+        return pid
 
     emit({"ready": True, "pgid": os.getpid()})
     _zygote.Requests(conn.fileno(), emit, fork, eof_ends_nodes=True).serve()
+    # The unused waiting processes leave before the connection closes: its end of file tells
+    # the launcher that this graph's processes are all gone.
+    for pid, w in waiting:
+        os.close(w)
+        try:
+            if os.waitpid(pid, os.WNOHANG) == (0, 0):   # still there (not reaped already)
+                os.kill(pid, signal.SIGTERM)
+                os.waitpid(pid, 0)
+        except (ChildProcessError, ProcessLookupError):
+            pass
+    waiting.clear()
     conn.close()
 
 
@@ -217,6 +247,7 @@ def _command(conn: socket.socket, close=()) -> int:
     try:
         for s in close:
             s.close()
+        os.setpgid(0, 0)                # not the server's: a Ctrl-C there is not for it
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         _zygote.set_parent_death_signal(0)
@@ -305,8 +336,8 @@ def serve(path: str, log=sys.stderr) -> int:
 
     def on_signal(signum, frame):
         stop.append(signum)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # HUP: its terminal closed
+        signal.signal(sig, on_signal)
     try:
         _zygote.preload()
         warm_commands()
