@@ -238,3 +238,24 @@ def check_simulate(graph, server, tmp_path):
     assert outs[True][1] == outs[False][1]
     assert outs[True][0] == outs[False][0]          # "smc: 500 steps of 1 ms"
     assert server.popen.poll() is None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("delay", [0.3, 3.0])
+def test_a_waiting_process_stopped_before_its_request_exits_0(sig, delay):
+    """A graph's process handed over while it is still importing (or stopped while it waits):
+    a stop is a clean exit 0, as in a node's own start-up imports."""
+    code = ("import os\nfrom uw_manipulator.nodes import _server\nr, w = os.pipe()\n"
+            "_server._waiting_node(r)\n")
+    p = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        import time
+        time.sleep(delay)             # in its imports (0.3 s) or waiting on its pipe (3 s)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert p.returncode == 0, err.decode(errors="replace")
