@@ -167,3 +167,21 @@ def test_a_forced_loss_is_counted_and_reported(graph, tmp_path):
     early = json.loads(custom.get("missed_before_first", "{}")).get("/burst", 0)
     assert early == 0 and lost > 0 and recorded + lost == n, (recorded, lost, early)
     assert f"{lost} lost" in rec.text()
+
+
+def test_a_recorder_that_fails_after_making_its_bag_leaves_a_complete_one(graph, tmp_path):
+    """A recorder that stops in its start-up once the bag exists (a bad parameter here; a
+    SIGINT in its first second through a warm server, in the soak) closes it: summary,
+    metadata with its loss count, readable by rosbags."""
+    from rosbags.rosbag2 import Reader
+
+    from uw_manipulator.bag import has_summary
+
+    bag = tmp_path / "bag"
+    rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "regex:=(")
+    assert rec.wait(60) == 1
+    assert "bad regular expression" in rec.text()
+    assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
+    assert has_summary(bag)
+    with Reader(bag) as reader:
+        assert list(reader.messages()) == []

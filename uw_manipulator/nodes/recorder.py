@@ -71,13 +71,24 @@ class RecorderNode(SchemaNode):
                                     min_free_bytes=v["min_free_mb"] * 2**20)
         except (BagError, OSError) as exc:
             raise StartupError(str(exc)) from None
+        self.topics: dict[str, _Topic] = {}
+        try:
+            self._start(v)
+        except BaseException:
+            # Stopped (a signal in the start-up) or failed after the bag was made: it is
+            # still a complete bag, with nothing recorded and nothing lost.
+            self.writer.custom_data.update(self.loss_report())
+            self.writer.close()
+            raise
+
+    def _start(self, v) -> None:
+        """Everything after the bag exists: topics, flags, timers."""
         try:
             self.include = re.compile(v["regex"]) if v["regex"] else None
             self.exclude = re.compile(v["exclude"]) if v["exclude"] else None
         except re.error as exc:
             raise StartupError(f"bad regular expression: {exc}") from None
         self.explicit = {t for t in v["topics"] if t}
-        self.topics: dict[str, _Topic] = {}
         self.log_clock = LogClock(round(v["max_stamp_lead"] * 1e9))
         self.max_hold_ns = round(v["max_hold"] * 1e9)
         self.batch_period = v["batch_period"]
