@@ -227,7 +227,6 @@ class Zygote:
         self.taken_down = False
         self._env = env
         self._sock = None
-        self.server = server
         self._pids = run_dir / PIDS_FILE
         if server is not None and pgid is None:
             sock, reply, self.note = serverlink.connect(server, "graph")
@@ -247,10 +246,6 @@ class Zygote:
                                       env=env, preexec_fn=die_with_parent, **kw)
         log.close()
         os.set_blocking(self.popen.stdout.fileno(), False)
-
-    @property
-    def via_server(self) -> bool:
-        return self._sock is not None
 
     def _record_pid(self, pid: int) -> None:
         """Note a process of the graph in the run directory (:func:`graph_processes` finds
@@ -359,8 +354,7 @@ class Graph:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.zygote = Zygote(self.run_dir, self.env, self.pgid,
                              server=paths.server_socket(self.env))
-        if self.zygote.note and not serverlink.quiet_refusal(self.zygote.server,
-                                                             self.zygote.note):
+        if self.zygote.note and not serverlink.quiet_refusal(self.env, self.zygote.note):
             print(f"uw-manipulator: {self.zygote.note}; the nodes start without it",
                   file=sys.stderr, flush=True)
         if self.pgid is None:

@@ -20,11 +20,19 @@ TIMEOUT_S = 10.0
 SERVED_ENV = "UW_MANIPULATOR_SERVED"
 
 
-def _read_line(sock: socket.socket) -> tuple[dict, bytes]:
-    """The first line the server sends, decoded, and whatever came after it."""
-    data = b""
+def send_line(sock: socket.socket, message: dict) -> None:
+    """Send ``message`` as one JSON line (the protocol of both sides)."""
+    sock.sendall((json.dumps(message) + "\n").encode())
+
+
+def read_line(sock: socket.socket, data: bytes = b"") -> tuple[dict, bytes]:
+    """The next JSON line from ``sock`` (after what ``data`` already holds), decoded, and
+    whatever came after it.  Raises ConnectionError when the other side closes first."""
     while b"\n" not in data:
-        chunk = sock.recv(65536)
+        try:
+            chunk = sock.recv(65536)
+        except InterruptedError:
+            continue
         if not chunk:
             raise ConnectionError("it closed the connection")
         data += chunk
@@ -47,9 +55,8 @@ def connect(path: str, want: str) -> tuple[socket.socket | None, dict | None, st
     sock.settimeout(TIMEOUT_S)
     try:
         sock.connect(path)
-        sock.sendall((json.dumps({"hello": paths.code_signature(), "want": want}) + "\n")
-                     .encode())
-        reply, rest = _read_line(sock)
+        send_line(sock, {"hello": paths.code_signature(), "want": want})
+        reply, rest = read_line(sock)
     except (OSError, ValueError) as exc:
         sock.close()
         return None, None, f"cannot use the server at {path}: {exc}"
@@ -60,10 +67,10 @@ def connect(path: str, want: str) -> tuple[socket.socket | None, dict | None, st
     return sock, reply, ""
 
 
-def quiet_refusal(path: str, note: str) -> bool:
-    """Whether not using the server at ``path`` goes unsaid: a socket left at the default
-    path by a server that is gone (nobody asked for it by name)."""
-    return (os.environ.get(paths.SERVER_ENV) is None and "Connection refused" in note)
+def quiet_refusal(env, note: str) -> bool:
+    """Whether not using the server goes unsaid, for a command with environment ``env``: a
+    socket left at the default path by a server that is gone (nobody asked for it by name)."""
+    return paths.SERVER_ENV not in env and "Connection refused" in note
 
 
 def run_command(argv: list[str]) -> int | None:
@@ -78,7 +85,7 @@ def run_command(argv: list[str]) -> int | None:
         return None
     sock, reply, note = connect(path, "command")
     if sock is None:
-        if note and not quiet_refusal(path, note):
+        if note and not quiet_refusal(os.environ, note):
             print(f"uw-manipulator: {note}; running without it", file=sys.stderr, flush=True)
         return None
     pid = int(reply["pid"])
@@ -97,18 +104,12 @@ def run_command(argv: list[str]) -> int | None:
     try:
         socket.send_fds(sock, [(json.dumps(request) + "\n").encode()], [0, 1, 2])
         sock.settimeout(None)
-        rest = reply["_rest"]
-        while b"\n" not in rest:
-            try:
-                chunk = sock.recv(65536)
-            except InterruptedError:
-                continue
-            if not chunk:
-                print(f"uw-manipulator: the server's process {pid} ended without an exit "
-                      "code", file=sys.stderr)
-                return 1
-            rest += chunk
-        return int(json.loads(rest.partition(b"\n")[0])["exit"])
+        try:
+            return int(read_line(sock, reply["_rest"])[0]["exit"])
+        except ConnectionError:
+            print(f"uw-manipulator: the server's process {pid} ended without an exit code",
+                  file=sys.stderr)
+            return 1
     finally:
         for s, h in old.items():
             signal.signal(s, h)

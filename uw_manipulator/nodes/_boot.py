@@ -89,13 +89,18 @@ def wants_help(argv: list[str]) -> bool:
     return "-h" in head or "--help" in head
 
 
-def end_process(code: int):
-    """Flush stdout and stderr and end the process with ``code``, skipping interpreter exit."""
+def flush_streams() -> None:
+    """Flush stdout and stderr (whatever state they are in)."""
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError):
             pass
+
+
+def end_process(code: int):
+    """Flush stdout and stderr and end the process with ``code``, skipping interpreter exit."""
+    flush_streams()
     os._exit(code)
 
 

@@ -44,8 +44,8 @@ import socket
 import sys
 import time
 
-from uw_manipulator import names, paths
-from uw_manipulator.nodes import _zygote
+from uw_manipulator import names, paths, serverlink
+from uw_manipulator.nodes import _boot, _zygote
 
 #: Node processes a ready handler keeps waiting: plant, trajectory, controller and recorder.
 WARM_NODES = 4
@@ -86,8 +86,6 @@ def warm_node_imports() -> None:
 def _waiting_node(read_fd: int) -> None:
     """In a handler's child: import what every node imports, then wait for one request and
     become that node (never returns)."""
-    from uw_manipulator.nodes import _boot
-
     try:
         # A stop before the request is taken (the node handed over mid-import) is a clean
         # exit 0, as it is for a node in its start-up imports.
@@ -184,7 +182,7 @@ def _run_connection(conn: socket.socket, waiting: list[tuple[int, int]]) -> None
 
     def emit(event: dict) -> None:
         try:
-            conn.sendall((json.dumps(event) + "\n").encode())
+            serverlink.send_line(conn, event)
         except OSError:
             pass                        # the launcher is gone; its nodes get SIGTERM
 
@@ -199,11 +197,7 @@ def _run_connection(conn: socket.socket, waiting: list[tuple[int, int]]) -> None
             finally:
                 os.close(w)
         # More nodes than were waiting: forked here, as a graph's zygote does.
-        pid = os.fork()
-        if pid == 0:
-            conn.close()                # the launcher must see our end of file, not theirs
-            _zygote.child(request)
-        return pid
+        return _zygote.fork_child(request, close=(conn,))
 
     emit({"ready": True, "pgid": os.getpid()})
     _zygote.Requests(conn.fileno(), emit, fork, eof_ends_nodes=True).serve()
@@ -252,39 +246,27 @@ def _command(conn: socket.socket, close=()) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         _zygote.set_parent_death_signal(0)
         conn.settimeout(None)
-        conn.sendall((json.dumps({"ready": True, "pid": os.getpid()}) + "\n").encode())
+        serverlink.send_line(conn, {"ready": True, "pid": os.getpid()})
         data, fds, _, _ = socket.recv_fds(conn, 1 << 16, 3)
-        while b"\n" not in data:
-            chunk = conn.recv(1 << 16)
-            if not chunk:
-                os._exit(1)
-            data += chunk
-        request = json.loads(data.partition(b"\n")[0])
+        request, _ = serverlink.read_line(conn, data)
         print(f"uw-manipulator serve: running `{' '.join(request['argv'])}` (pid "
               f"{os.getpid()})", file=sys.stderr, flush=True)
         sys.stdout.flush()
         for i, fd in enumerate(fds):
             os.dup2(fd, i)
             os.close(fd)
-        os.environ.clear()
-        os.environ.update(request["environ"])
-        os.chdir(request["cwd"])
+        _zygote.adopt(request)
         sys.argv = ["uw-manipulator", *request["argv"]]
         from uw_manipulator import cli
         code = cli.main(request["argv"])
     except SystemExit as exc:
-        from uw_manipulator.nodes._boot import exit_code
-        code = exit_code(exc)
+        code = _boot.exit_code(exc)
     except BaseException:
         import traceback
         traceback.print_exc()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
+    _boot.flush_streams()               # the output before the exit code that ends the client
     try:
-        conn.sendall((json.dumps({"exit": code}) + "\n").encode())
+        serverlink.send_line(conn, {"exit": code})
     except OSError:
         pass
     os._exit(0)
@@ -292,14 +274,8 @@ def _command(conn: socket.socket, close=()) -> int:
 
 def _read_hello(conn: socket.socket) -> dict | None:
     conn.settimeout(HELLO_TIMEOUT_S)
-    data = b""
     try:
-        while not data.endswith(b"\n"):
-            chunk = conn.recv(4096)
-            if not chunk:
-                return None
-            data += chunk
-        return json.loads(data)
+        return serverlink.read_line(conn)[0]
     except (OSError, ValueError):
         return None
 
@@ -373,8 +349,7 @@ def serve(path: str, log=sys.stderr) -> int:
                        "its code differs from this command's (the package changed since it "
                        "started, or another interpreter): restart it")
                 try:
-                    conn.sendall((json.dumps({"error": f"server at {path}: {why}"}) + "\n")
-                                 .encode())
+                    serverlink.send_line(conn, {"error": f"server at {path}: {why}"})
                 except OSError:
                     pass
                 conn.close()

@@ -95,12 +95,7 @@ def child(request: dict) -> None:
         die_with_parent()
         if request.get("session"):
             os.setsid()                 # a process group of its own, to be ended by its id
-        if "environ" in request:        # from a warm server: the launching command's own
-            os.environ.clear()
-            os.environ.update(request["environ"])
-        os.environ.update(request.get("env") or {})
-        if request.get("cwd"):
-            os.chdir(request["cwd"])
+        adopt(request)
         fd = os.open(request["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, 1)
         os.dup2(fd, 2)
@@ -199,9 +194,26 @@ class Requests:
             self.reap()
 
 
-def fork_child(request: dict) -> int:
+def adopt(request: dict) -> None:
+    """Take the environment and directory a request brings: the launching command's whole
+    ``environ`` and ``cwd`` (from a warm server, whose processes started elsewhere), then the
+    variables ``env`` sets."""
+    if "environ" in request:
+        os.environ.clear()
+        os.environ.update(request["environ"])
+    os.environ.update(request.get("env") or {})
+    if request.get("cwd"):
+        os.chdir(request["cwd"])
+
+
+def fork_child(request: dict, close=()) -> int:
+    """Fork the node process of ``request``; the child closes the sockets in ``close`` first
+    (a graph handler's connection: the launcher must see the handler's end of file, not
+    wait for the node's copy).  Its pid."""
     pid = os.fork()
     if pid == 0:
+        for s in close:
+            s.close()
         child(request)
     return pid
 
