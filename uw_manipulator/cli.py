@@ -386,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "commands (until Ctrl-C)",
                         description="Preload what every node process imports once and keep "
                                     "a graph's processes waiting; run and paper then start "
-                                    "their nodes from it (UW_MANIPULATOR_SERVER=SOCKET, or the "
+                                    "their nodes from it, and simulate runs in it "
+                                    "(UW_MANIPULATOR_SERVER=SOCKET, or the "
                                     "default socket; UW_MANIPULATOR_SERVER= uses none). A "
                                     "server whose code differs from the command's is not used.")
     sp.add_argument("--socket", metavar="PATH", help="Unix socket to listen on (default: "

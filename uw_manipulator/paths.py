@@ -37,9 +37,10 @@ def config_file(name: str) -> Path:
 SERVER_ENV = "UW_MANIPULATOR_SERVER"
 
 
-def default_server_socket() -> str:
-    """The per-user socket path of ``uw-manipulator serve`` ($XDG_RUNTIME_DIR, else /tmp)."""
-    runtime = os.environ.get("XDG_RUNTIME_DIR")
+def default_server_socket(env=None) -> str:
+    """The per-user socket path of ``uw-manipulator serve`` ($XDG_RUNTIME_DIR of ``env``, by
+    default this process's environment, else /tmp)."""
+    runtime = (os.environ if env is None else env).get("XDG_RUNTIME_DIR")
     if runtime:
         return os.path.join(runtime, PACKAGE, "server.sock")
     return os.path.join("/tmp", f"{PACKAGE}-{os.getuid()}", "server.sock")
@@ -50,7 +51,7 @@ def server_socket(env=None) -> str | None:
     env = os.environ if env is None else env
     if SERVER_ENV in env:
         return env[SERVER_ENV] or None
-    path = default_server_socket()
+    path = default_server_socket(env)
     return path if os.path.exists(path) else None
 
 

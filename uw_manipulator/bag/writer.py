@@ -206,19 +206,9 @@ class BagWriter:
         BagError
             When the file system refuses the data (a full chunk reaches the disk here).
         """
-        info = self.topics[name]
-        try:
-            self._writer.add_message(channel_id=info.channel_id, log_time=int(log_time),
-                                     data=bytes(data),
-                                     publish_time=int(publish_time if publish_time is not None
-                                                      else log_time),
-                                     sequence=info.count)
-        except OSError as exc:
-            raise self._failed(exc) from None
-        info.count += 1
-        if self.t_first is None or log_time < self.t_first:
-            self.t_first = int(log_time)
-        self.t_last = max(self.t_last, int(log_time))
+        log_time = int(log_time)
+        self.write_many([(self.topics[name], bytes(data), log_time,
+                          log_time if publish_time is None else int(publish_time))])
 
     def write_many(self, entries) -> None:
         """Append serialized messages ``(topic info, data, log_time, publish_time)``, in order:
