@@ -372,9 +372,13 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_pat
     # Two /joint_states subscribers, the controller and the probe: with one, the probe alone
     # could start the plant before the controller matched, which then missed the first state
     # (seen once under load: 1 of 150 states, the plant waiting for a command).
+    # And the ready flags of trajectory and controller (the handshake `run` uses): on a loaded
+    # machine the first reference once went out before the trajectory's writer had matched
+    # the controller, which then never answered state 0 (1 of 150 states).
+    ready = ["trajectory/ready", "fsmc_controller/ready"]
     first = graph.node("plant", "--params-file", PAPER, "--params-file",
                        str(graphspec.write_overlay(tmp_path / "p1.yaml", {"plant": {
-                           "duration": 0.0, "startup_subscribers": 2}})))
+                           "duration": 0.0, "startup_subscribers": 2, "wait_for": ready}})))
     probe.wait_for_messages("/joint_states", JointState, 150)
     first.signal(signal.SIGINT)                 # stopped, not finished: the others stay
     # The probe keeps taking while it waits: a reader history left to fill up (the first run
@@ -383,7 +387,7 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_pat
     assert first.wait(1) == 0, first.text()
     second = graph.node("plant", "--params-file", PAPER, "--params-file",
                         str(graphspec.write_overlay(tmp_path / "p2.yaml", {"plant": {
-                            "duration": 0.2, "startup_subscribers": 2}})))
+                            "duration": 0.2, "startup_subscribers": 2, "wait_for": ready}})))
     procs = (("plant", second), ("trajectory", traj), ("fsmc_controller", ctrl))
     assert probe.spin_until(lambda: all(p.popen.poll() is not None for _, p in procs), 120)
     for name, p in procs:

@@ -154,11 +154,22 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
 
     from conftest import REPO
 
+    from sensor_msgs.msg import JointState
+
+    from uw_manipulator import graphspec
+    from uw_manipulator.nodes._common import DATA_QOS
+
     node, ex = ros
+    # The plant steps only once our node is matched (one more /joint_states subscriber): on
+    # a loaded machine a 1 s run once ended before our client had seen the service at all.
+    node.create_subscription(JointState, "/joint_states", lambda m: None, DATA_QOS)
+    wait = graphspec.write_overlay(graph.tmp / "wait.yaml",
+                                   {"plant": {"startup_subscribers": 2}})
     run = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
                             "smc", "--no-bag", "--params", str(REPO / "config" / "paper.yaml"),
-                            "--duration", "1.0"], env=graph.env, start_new_session=True,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            "--params", str(wait), "--duration", "1.0"], env=graph.env,
+                           start_new_session=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
     from graphutil import Proc
     graph.procs.append(Proc(run, graph.tmp / "unused.log"))
     cli = node.create_client(GetParameters, "/plant/get_parameters")
