@@ -33,15 +33,18 @@ def random_states(rng, n, qmax=np.pi, vmax=6.0):
 
 
 @pytest.fixture
-def graph(tmp_path):
-    """A :class:`graphutil.GraphHarness` whose processes are killed after the test."""
+def graph(tmp_path, request):
+    """A :class:`graphutil.GraphHarness` whose processes are killed after the test; their logs
+    go into the test's report (shown when it fails)."""
     from graphutil import GraphHarness
 
     h = GraphHarness(tmp_path)
     try:
         yield h
     finally:
+        logs = h.logs()              # before the clean-up kills what still runs
         h.cleanup()
+        request.node.add_report_section("teardown", "node logs", logs)
 
 
 @pytest.fixture(scope="session")

@@ -184,6 +184,19 @@ class GraphHarness:
         self.probes.append(p)
         return p
 
+    def logs(self, tail: int = 40) -> str:
+        """The last ``tail`` lines of every process's log, with its exit code (or "running")."""
+        parts = []
+        for proc in self.procs:
+            code = proc.popen.poll()
+            try:
+                lines = proc.text().splitlines()[-tail:]
+            except OSError as exc:          # a command whose output went elsewhere
+                lines = [f"(no log: {exc.strerror})"]
+            parts.append(f"--- {proc.log.name} ({'running' if code is None else f'exit {code}'})"
+                         "\n" + "\n".join(lines))
+        return "\n".join(parts)
+
     def cleanup(self) -> None:
         for p in self.probes:
             p.close()

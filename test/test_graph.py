@@ -367,7 +367,10 @@ def test_a_plant_started_again_begins_a_new_run_equal_to_simulate(graph, tmp_pat
     ctrl = graph.node("fsmc_controller", "--params-file", PAPER)
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
-    probe.subscribe("/effort_controller/commands", Float64MultiArray)
+    commands = probe.subscribe("/effort_controller/commands", Float64MultiArray)
+    # The probe must know the controller's writer before the runs: once, under load, it had
+    # not discovered it in the whole test (0 of 350 commands, every state received).
+    assert probe.spin_until(lambda: commands.get_publisher_count() >= 1, 60)
     # `-p` loses against paper.yaml's plant section: per-run settings go in an overlay file.
     # Two /joint_states subscribers, the controller and the probe: with one, the probe alone
     # could start the plant before the controller matched, which then missed the first state

@@ -101,6 +101,36 @@ def test_controller_rejects_bad_joint_states(graph, ros):
     assert "rejected joint state" in ctrl.text()
 
 
+def test_a_reply_waits_until_the_controller_knows_a_command_subscriber(graph, ros):
+    """A controller that answers a state before its writer has matched any command subscriber
+    (a plant that sees the controller before the controller sees it, in a graph started by
+    hand) holds the command and sends it once one matches: sent into the void, the plant
+    would wait for it until command_timeout."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    node, ex = ros
+    ctrl = graph.node("smc_controller")
+    states = node.create_publisher(JointState, "/joint_states", DATA_QOS)
+    refs = node.create_publisher(JointTrajectory, "/reference_trajectory", DATA_QOS)
+    internals = []
+    node.create_subscription(Float64MultiArray, "/smc_controller/internals",
+                             internals.append, DATA_QOS)
+    assert spin_until(ex, lambda: states.get_subscription_count() >= 1
+                      and refs.get_subscription_count() >= 1, 30), ctrl.text()
+    ref = JointTrajectory(joint_names=["joint1", "joint2"], points=[JointTrajectoryPoint(
+        positions=[1.0, -1.0], velocities=[0.0, 0.0], accelerations=[0.0, 0.0])])
+    refs.publish(ref)
+    states.publish(JointState(name=["joint1", "joint2"], position=[0.0, 0.0],
+                              velocity=[0.0, 0.0]))
+    # The internals go out with the reply, to whoever listens: the state was answered.
+    assert spin_until(ex, lambda: internals, 30), ctrl.text()
+    cmds = []
+    node.create_subscription(Float64MultiArray, "/effort_controller/commands",
+                             lambda m: cmds.append(list(m.data)), DATA_QOS)
+    assert spin_until(ex, lambda: cmds, 30), ctrl.text()
+    assert len(cmds) == 1 and all(math.isfinite(v) and v != 0.0 for v in cmds[0]), cmds
+
+
 def _set(node, ex, target, name, value: ParameterValue):
     cli = node.create_client(SetParameters, f"/{target}/set_parameters")
     assert cli.wait_for_service(timeout_sec=30)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import copy
 import faulthandler
 import sys
 import time
@@ -336,6 +337,63 @@ class SchemaNode(Node):
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
         return self.create_timer(period, callback, clock=self._steady)
+
+
+class HeldUntilMatched:
+    """A publisher whose messages wait until its writer has matched a subscriber.
+
+    A lockstep output sent before our writer knows its reader is lost for good (volatile
+    durability), and the plant then waits for a reply that never comes.  In a graph started by
+    hand the plant starts once *it* sees every node, which says nothing of the matches between
+    the others: the first reference or command can go out too early.  Messages are held, in
+    order, until the writer has matched a subscription, then sent; from then on
+    :meth:`publish` is the publisher's own.  (One match, not every subscriber the graph shows:
+    a subscriber with an incompatible QoS, say a latched ``ros2 topic echo``, never matches
+    and must not silence the node; a graph with a recorder waits for ready flags anyway.)
+
+    Parameters
+    ----------
+    node : SchemaNode
+        The node that owns ``pub`` (its wall timers retry).
+    pub : rclpy.publisher.Publisher
+        The output.
+    """
+
+    RETRY_S = 0.005
+    MAX_HELD = 1000          # the oldest go first if nobody ever subscribes
+
+    def __init__(self, node: "SchemaNode", pub):
+        self.node, self.pub = node, pub
+        self.open = False
+        self.held: list = []
+        self._timer = None
+
+    @property
+    def topic_name(self) -> str:
+        return self.pub.topic_name
+
+    def publish(self, msg) -> None:
+        if self.open or self._matched():
+            self.pub.publish(msg)
+            return
+        self.held.append(copy.deepcopy(msg))     # the caller reuses its message object
+        del self.held[:-self.MAX_HELD]
+        if self._timer is None:
+            self._timer = self.node.wall_timer(self.RETRY_S, self._retry)
+
+    def _matched(self) -> bool:
+        if self.pub.get_subscription_count() >= 1:
+            self.open = True
+            for held in self.held:
+                self.pub.publish(held)
+            self.held.clear()
+            if self._timer is not None:
+                self.node.destroy_timer(self._timer)
+                self._timer = None
+        return self.open
+
+    def _retry(self) -> None:
+        self._matched()
 
 
 def run_node(factory, args=None, name: str | None = None) -> int:

@@ -19,8 +19,8 @@ from trajectory_msgs.msg import JointTrajectory
 from uw_manipulator import config, names
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
-                                          STATE_TOPIC, NodeFinished, SchemaNode, StartupError,
-                                          run_node)
+                                          STATE_TOPIC, HeldUntilMatched, NodeFinished,
+                                          SchemaNode, StartupError, run_node)
 from uw_manipulator.simtime import ns_to_s, stamp_ns
 
 #: Unpaired states or references kept while waiting for their partner.
@@ -52,6 +52,8 @@ class ControllerNode(SchemaNode):
         self.last_ns = -1
         self.rejected = 0
         self.cmd_pub = self.create_publisher(Float64MultiArray, CMD_TOPIC, DATA_QOS)
+        # A state can come before our writer knows the plant (a graph started by hand).
+        self.cmd_out = HeldUntilMatched(self, self.cmd_pub)
         self.int_pub = self.create_publisher(Float64MultiArray, names.INTERNALS, DATA_QOS)
         subs = [self.create_subscription(JointState, STATE_TOPIC, self.on_state, DATA_QOS),
                 self.create_subscription(JointTrajectory, REF_TOPIC, self.on_reference,
@@ -182,7 +184,7 @@ class ControllerNode(SchemaNode):
         self.internals.data = self.controller.out[:2 * len(INTERNAL_NAMES)].tolist()
         self.int_pub.publish(self.internals)
         self.cmd.data = [float(tau[0]), float(tau[1])]
-        self.cmd_pub.publish(self.cmd)
+        self.cmd_out.publish(self.cmd)
 
     def apply_runtime(self, values: dict, changes: dict) -> None:
         self.controller.set_gains(**config.runtime_gains(self.kind, values))

@@ -16,7 +16,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import config
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
-                                          NodeFinished, SchemaNode, StartupError, run_node)
+                                          HeldUntilMatched, NodeFinished, SchemaNode,
+                                          StartupError, run_node)
 from uw_manipulator.simtime import ns_to_s, period_ns, set_stamp, stamp_ns
 
 
@@ -38,6 +39,8 @@ class TrajectoryNode(SchemaNode):
         self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS)
         self.signal_ready_when_connected([self.sub], self.sub.topic_name, publishers=[self.pub],
                                          at_least=[self.values["ready_subscribers"]])
+        # A tick can come before our writer knows the controller (a graph started by hand).
+        self.out = HeldUntilMatched(self, self.pub)
         self.take_over_sim_clock()
         self.watch_single_source(self.sub, "ticks")
         self.follow_plant(self.on_plant_finished)
@@ -76,7 +79,7 @@ class TrajectoryNode(SchemaNode):
         set_stamp(self.msg.header.stamp, t_ns)
         self.msg.points = [JointTrajectoryPoint(positions=pos.tolist(), velocities=vel.tolist(),
                                                 accelerations=acc.tolist())]
-        self.pub.publish(self.msg)
+        self.out.publish(self.msg)
         self.n_published += 1
 
 
