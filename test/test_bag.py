@@ -237,8 +237,11 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
         counts[topic] = counts.get(topic, 0) + 1
     assert counts == {t: expected_count(t, 300) for t in LOCKSTEP_TOPICS}
-    custom = read_metadata(bag)["custom_data"]
-    assert custom["lost_messages_total"] == "0", custom["lost_messages"]
+    # Nothing of the steps is lost.  A latched status topic (KEEP_LAST(1): ~/stats) may lose
+    # a superseded sample while the recorder is frozen, and is counted so (seen once under load).
+    lost = json.loads(read_metadata(bag)["custom_data"]["lost_messages"])
+    assert all(t in lost for t in LOCKSTEP_TOPICS), lost
+    assert {t: n for t, n in lost.items() if n and not t.endswith("/stats")} == {}, lost
 
 
 def test_definitions_are_full_and_parse():
