@@ -303,6 +303,16 @@ def cmd_serve(args) -> int:
     return _server.serve(args.socket or default_server_socket())
 
 
+def cmd_shm_clean(args) -> int:
+    """Remove Fast DDS shared-memory segments that killed processes left behind."""
+    from uw_manipulator import shm
+    n, size = shm.remove_abandoned(min_age=args.min_age, dry_run=args.dry_run)
+    verb = "would remove" if args.dry_run else "removed"
+    print(f"{verb} {n} files ({size / 2**20:.1f} MiB) of abandoned Fast DDS segments in "
+          f"{shm.SHM_DIR}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uw-manipulator", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -394,6 +404,16 @@ def build_parser() -> argparse.ArgumentParser:
                                                      "$XDG_RUNTIME_DIR/uw_manipulator/server.sock"
                                                      " or /tmp/uw_manipulator-UID/server.sock)")
     sp.set_defaults(func=cmd_serve)
+
+    sp = sub.add_parser("shm-clean", help="remove the Fast DDS shared-memory segments of "
+                                          "killed processes from /dev/shm",
+                        description="Remove /dev/shm/fastrtps_* segments whose process has "
+                                    "died without removing them (kill -9, a crash): those no "
+                                    "live process holds the lock of. Port files are left.")
+    sp.add_argument("--min-age", type=float, default=60.0, metavar="S",
+                    help="only segments older than S seconds (default 60)")
+    sp.add_argument("--dry-run", action="store_true", help="only count them")
+    sp.set_defaults(func=cmd_shm_clean)
 
     # Parameter studies (INTERFACES.md, Studies; README, Studies).
     for name, func, text in (("sweep", cmd_sweep, "parameter study: controllers x samples of a "
