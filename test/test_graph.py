@@ -106,12 +106,29 @@ def test_a_finished_run_ends_every_node_by_itself(graph, tmp_path):
     ("smc_controller", "epsilon:=[1.0,nan]", "'epsilon'"),
     ("trajectory", "preset:=circle", "'preset' = 'circle'"),
     ("recorder", "compression:=rar", "'compression' = 'rar'"),
+    ("trajectory", "nice:=20", "'nice' = 20"),
 ])
 def test_bad_parameter_exits_1_with_message(graph, exe, arg, words):
     p = graph.node(exe, "-p", arg)
     assert p.wait(60) == 1
     text = p.text()
     assert words in text and "expected" in text, text
+
+
+@pytest.mark.parametrize("exe", ["trajectory", "recorder"])
+def test_a_node_lowers_its_priority_by_nice_once_up(graph, tmp_path, exe):
+    """`nice` is added to the process's niceness after start-up (the imports and participant
+    at full priority), and stays so while the node runs."""
+    import os
+
+    from graphutil import wait_until
+
+    args = ["-p", "nice:=7"] + (["-p", f"bag:={tmp_path / 'bag'}"] if exe == "recorder" else [])
+    p = graph.node(exe, *args)
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert wait_until(lambda: p.popen.poll() is None and p.popen.pid is not None
+                      and os.getpriority(os.PRIO_PROCESS, p.popen.pid) == base + 7, 60), p.text()
+    assert p.popen.poll() is None
 
 
 @pytest.mark.parametrize("args,words", [

@@ -210,10 +210,17 @@ _READY_SUBSCRIBERS = Param(
     "writer before our writer sees it; what we sent meanwhile would never reach the bag)",
     "", 1, 100)
 
+def _nice(default: int) -> Param:
+    return Param("nice", default, "niceness added to the node's process once it is up (Linux; "
+                 "a lower CPU priority): a node off a lockstep step's critical path then leaves "
+                 "the CPU to plant and controller when all wake at once", "", 0, 19)
+
+
 TRAJECTORY = [
     _DT,
     _STOP_WITH_PLANT,
     _READY_SUBSCRIBERS,
+    _nice(10),
     Param("lookahead", 1, "also publish the references of this many following steps "
           "(t_k + j·dt) on each /clock tick, so the controller has its reference before the "
           "state arrives and the trajectory is off the lockstep critical path; 0: only t_k",
@@ -311,6 +318,7 @@ RECORDER = [
           "s", 0, 1),
     Param("stats_period", 1.0, "wall time between two ~/stats publications (messages and "
           "losses per topic); 0: only at the end", "s", 0, 3600),
+    _nice(19),
     _STOP_WITH_PLANT,
     Param("finish_timeout", 5.0, "after plant/finished, longest wait for the other publishers "
           "of recorded topics to leave (they leave once we have acknowledged everything)",

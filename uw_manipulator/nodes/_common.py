@@ -5,6 +5,7 @@ from __future__ import annotations
 import array
 import copy
 import faulthandler
+import os
 import sys
 import time
 import traceback
@@ -396,6 +397,16 @@ class HeldUntilMatched:
         self._matched()
 
 
+def lower_priority(nice: int) -> None:
+    """Add ``nice`` to this process's niceness (after start-up: the imports and the
+    participant, on which a graph's first step waits, run at full priority)."""
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError:           # not allowed here: the node runs as it is
+            pass
+
+
 def run_node(factory, args=None, name: str | None = None) -> int:
     """The Jazzy init / spin / shutdown idiom, with exit codes.
 
@@ -411,6 +422,7 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     code = 0
     try:
         node = factory()
+        lower_priority(node.values.get("nice", 0))
         loop = _spin.WaitLoop(node, stop)
         loop.spin(getattr(node, "after_round", None))
     except StartupError as exc:
