@@ -73,6 +73,8 @@ def main(argv=None) -> int:
     ap.add_argument("--reference", type=Path, help="a metrics.json to compare with")
     ap.add_argument("--jobs", type=int, default=None)
     args, extra = ap.parse_known_args(argv)
+    if any(a == "--out" or a.startswith("--out=") for a in extra):
+        ap.error("the bags go to a temporary directory of the benchmark's own; no --out")
     with tempfile.TemporaryDirectory(prefix="uw-paper-") as d:
         out = Path(d) / "paper"
         cmd = cli("paper", "--out", str(out), *extra,

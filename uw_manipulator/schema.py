@@ -210,6 +210,7 @@ _READY_SUBSCRIBERS = Param(
     "writer before our writer sees it; what we sent meanwhile would never reach the bag)",
     "", 1, 100)
 
+
 def _nice(default: int) -> Param:
     return Param("nice", default, "niceness added to the node's process once it is up (Linux; "
                  "a lower CPU priority): a node off a lockstep step's critical path then leaves "
