@@ -65,3 +65,22 @@ def test_a_stop_signals_the_nodes_in_stop_order(tmp_path, monkeypatch):
     assert [n for n, _ in sent] == ["plant", "trajectory", "fsmc_controller", "recorder"]
     assert {s for _, s in sent} == {signal.SIGINT}
     assert [names.stop_rank(n) for n, _ in sent] == sorted(names.stop_rank(n) for n, _ in sent)
+
+
+def test_nodes_run_the_package_the_command_runs_not_one_in_the_working_directory(tmp_path,
+                                                                               monkeypatch):
+    """A graph started from a directory that holds another ``uw_manipulator`` (a checkout of
+    this repository, say) runs the nodes of the package the launcher itself imported: ``-m``
+    alone would put the working directory first on the nodes' sys.path."""
+    from conftest import REPO
+    from uw_manipulator.launcher import run_graph
+
+    decoy = tmp_path / "decoy" / "uw_manipulator"
+    (decoy / "nodes").mkdir(parents=True)
+    (decoy / "__init__.py").write_text("raise SystemExit('the decoy package was imported')\n")
+    (decoy / "nodes" / "__init__.py").write_text("")
+    monkeypatch.chdir(decoy.parent)
+    out = run_graph("smc", [str(REPO / "config" / "paper.yaml")], tmp_path / "run",
+                    duration=0.05, domain_id=next_domain())
+    assert out.code == 0, out.message
+    assert all(c == 0 for c in out.codes.values()), out.codes

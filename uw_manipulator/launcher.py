@@ -89,10 +89,17 @@ def _start_time(pid: int) -> str:
         return ""
 
 
+#: Interpreter flags of the node and zygote processes: unbuffered, and ``-P`` so that ``-m``
+#: does not put the working directory first on sys.path (started from a checkout of this
+#: repository, the nodes would otherwise run its source tree instead of the installed package
+#: that the command itself runs).
+CHILD_FLAGS = ("-u", "-P", "-m")
+
+
 def node_command(exe: str, ros_args=()) -> list[str]:
     """The command line that runs node ``exe`` with this interpreter (through
     :mod:`uw_manipulator.nodes._boot`, so a stop during its start-up is a clean exit too)."""
-    cmd = [sys.executable, "-u", "-m", "uw_manipulator.nodes._boot", exe]
+    cmd = [sys.executable, *CHILD_FLAGS, "uw_manipulator.nodes._boot", exe]
     if ros_args:
         cmd += ["--ros-args", *ros_args]
     return cmd
@@ -241,7 +248,8 @@ class Zygote:
                 return
         log = open(self.log, "w")
         kw = {"process_group": 0 if pgid is None else pgid}
-        self.popen = subprocess.Popen([sys.executable, "-u", "-m", "uw_manipulator.nodes._zygote"],
+        self.popen = subprocess.Popen([sys.executable, *CHILD_FLAGS,
+                                       "uw_manipulator.nodes._zygote"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
                                       env=env, preexec_fn=die_with_parent, **kw)
         log.close()
