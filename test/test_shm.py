@@ -58,8 +58,14 @@ def test_a_killed_nodes_segment_is_abandoned_and_a_live_ones_is_not(graph):
     live = graph.node("trajectory")
     dead = graph.node("smc_controller")
     locks = {}
+    def up(proc):
+        # Its first log line: the node is built, and with it its participant and segment (a
+        # kill in the middle of that once left a lock file without its segment yet).
+        found = _segment_locks(proc.popen.pid)
+        return bool(found) and proc.text().strip() != "" and all(
+            os.path.exists(lock[:-3]) for lock in found)
     for proc in (live, dead):
-        assert wait_until(lambda: _segment_locks(proc.popen.pid), 60), proc.text()
+        assert wait_until(lambda: up(proc), 60), proc.text()
         locks[proc] = _segment_locks(proc.popen.pid)
     os.kill(dead.popen.pid, signal.SIGKILL)
     assert dead.wait(30) == -signal.SIGKILL
