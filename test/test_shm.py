@@ -45,7 +45,8 @@ def _segment_locks(pid):
             target = os.readlink(f"{fds}/{fd}")
         except OSError:
             continue
-        if re.fullmatch(r"/dev/shm/fastrtps_[0-9a-f]{16}_el", target):
+        path = os.path.split(target)
+        if path[0] == str(shm.SHM_DIR) and shm._SEGMENT_LOCK.match(path[1]):
             out.add(target)
     return out
 

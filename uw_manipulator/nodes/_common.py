@@ -369,10 +369,6 @@ class HeldUntilMatched:
         self.held: list = []
         self._timer = None
 
-    @property
-    def topic_name(self) -> str:
-        return self.pub.topic_name
-
     def publish(self, msg) -> None:
         if self.open or self._matched():
             self.pub.publish(msg)
@@ -380,7 +376,7 @@ class HeldUntilMatched:
         self.held.append(copy.deepcopy(msg))     # the caller reuses its message object
         del self.held[:-self.MAX_HELD]
         if self._timer is None:
-            self._timer = self.node.wall_timer(self.RETRY_S, self._retry)
+            self._timer = self.node.wall_timer(self.RETRY_S, self._matched)
 
     def _matched(self) -> bool:
         if self.pub.get_subscription_count() >= 1:
@@ -392,9 +388,6 @@ class HeldUntilMatched:
                 self.node.destroy_timer(self._timer)
                 self._timer = None
         return self.open
-
-    def _retry(self) -> None:
-        self._matched()
 
 
 def lower_priority(nice: int) -> None:
