@@ -1,6 +1,7 @@
 """Shared fixtures: random states and the paper's arm."""
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,8 +59,23 @@ def dask_client():
         yield client
 
 
+def pytest_sessionstart(session):
+    session.config._uw_started = time.time()
+
+
 def pytest_sessionfinish(session, exitstatus):
     from graphutil import close_zygote
 
     close_zygote()
+    if not hasattr(session.config, "workerinput"):      # the run itself, once workers are done
+        # Tests kill nodes on purpose (and clean-ups kill what still runs): each leaves its
+        # Fast DDS segment in /dev/shm.  Remove those of this run only.
+        from uw_manipulator import shm
+
+        n, size = shm.remove_abandoned(min_age=0.5, since=session.config._uw_started)
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None and n:
+            reporter.ensure_newline()
+            reporter.write_line(f"removed {n} files ({size / 2**20:.1f} MiB) of Fast DDS "
+                                "segments that killed test processes left in /dev/shm")
 

@@ -37,6 +37,16 @@ def test_only_old_unlocked_segments_are_abandoned(tmp_path):
     assert all(p.exists() for p in (*young, *live, *port))
 
 
+def test_since_keeps_what_was_there_before(tmp_path):
+    """A test run removes what its own killed processes left (``since`` its start)."""
+    before = _pair(tmp_path, "fastrtps_3333333333333333", 120)
+    after = _pair(tmp_path, "fastrtps_4444444444444444", 10)
+    start = time.time() - 60
+    assert sorted(shm.abandoned_segments(tmp_path, 5, since=start)) == sorted(after)
+    assert shm.remove_abandoned(tmp_path, 5, since=start) == (2, 100)
+    assert all(p.exists() for p in before) and not any(p.exists() for p in after)
+
+
 def _segment_locks(pid):
     fds = f"/proc/{pid}/fd"
     out = set()

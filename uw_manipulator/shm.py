@@ -41,9 +41,12 @@ def held(lock: Path) -> bool:
     return False
 
 
-def abandoned_segments(directory: Path = SHM_DIR, min_age: float = 60.0) -> list[Path]:
+def abandoned_segments(directory: Path = SHM_DIR, min_age: float = 60.0,
+                       since: float | None = None) -> list[Path]:
     """The files of every abandoned segment in ``directory``: segment and lock file pairs
-    whose lock nobody holds and that are older than ``min_age`` (s)."""
+    whose lock nobody holds and that are older than ``min_age`` (s); with ``since`` (a
+    ``time.time()``), only those whose lock file was written at or after it (a test run
+    removes what its own killed processes left, not what it found)."""
     directory = Path(directory)
     try:
         names = os.listdir(directory)
@@ -59,6 +62,8 @@ def abandoned_segments(directory: Path = SHM_DIR, min_age: float = 60.0) -> list
         try:
             if any(p.stat().st_mtime > cutoff for p in files):
                 continue
+            if since is not None and lock.stat().st_mtime < since:
+                continue
         except OSError:
             continue
         if not held(lock):
@@ -67,10 +72,11 @@ def abandoned_segments(directory: Path = SHM_DIR, min_age: float = 60.0) -> list
 
 
 def remove_abandoned(directory: Path = SHM_DIR, min_age: float = 60.0,
-                     dry_run: bool = False) -> tuple[int, int]:
-    """Remove the abandoned segments' files; (files, bytes) removed (or found, ``dry_run``)."""
+                     dry_run: bool = False, since: float | None = None) -> tuple[int, int]:
+    """Remove the abandoned segments' files (``since``: as :func:`abandoned_segments`);
+    (files, bytes) removed (or found, ``dry_run``)."""
     n = size = 0
-    for path in abandoned_segments(directory, min_age):
+    for path in abandoned_segments(directory, min_age, since):
         try:
             nbytes = path.stat().st_size
             if not dry_run:
