@@ -73,9 +73,13 @@ def pytest_sessionfinish(session, exitstatus):
         from uw_manipulator import shm
 
         n, size = shm.remove_abandoned(min_age=0.5, since=session.config._uw_started)
-        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
-        if reporter is not None and n:
-            reporter.ensure_newline()
-            reporter.write_line(f"removed {n} files ({size / 2**20:.1f} MiB) of Fast DDS "
-                                "segments that killed test processes left in /dev/shm")
+        if n:
+            session.config._uw_shm_note = (f"removed {n} files ({size / 2**20:.1f} MiB) of Fast "
+                                           "DDS segments that killed test processes left in "
+                                           "/dev/shm")
 
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    note = getattr(config, "_uw_shm_note", None)
+    if note:
+        terminalreporter.write_line(note)
