@@ -131,6 +131,39 @@ def test_a_reply_waits_until_the_controller_knows_a_command_subscriber(graph, ro
     assert len(cmds) == 1 and all(math.isfinite(v) and v != 0.0 for v in cmds[0]), cmds
 
 
+def test_a_plant_started_by_hand_waits_for_its_controllers_state_reader(graph, ros):
+    """Without ready flags (nodes started one by one), another subscriber of the states (an
+    echo) must not stand in for the controller: a plant that sees the controller's command
+    writer but not its state reader waits, names it if that never comes, and once it does,
+    the controller's first state is the run's first (t = 0)."""
+    from rclpy.time import Time
+
+    node, ex = ros
+    echo = graph.probe("echo")
+    heard = echo.subscribe("/joint_states", JointState)
+    pub = node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
+    graph.node("trajectory")
+    # The plant must have seen both of us before its start-up ends (under load discovery took
+    # 3 s once): wait until we see it, and give it 8 s in all.
+    plant = graph.node("plant", "-p", "duration:=0.0", "-p", "startup_timeout:=8.0")
+    assert spin_until(ex, lambda: pub.get_subscription_count() >= 1
+                      and heard.get_publisher_count() >= 1, 30), plant.text()
+    assert plant.wait(60) == 1
+    assert "/tester publishes /effort_controller/commands but does not subscribe " \
+           "/joint_states" in plant.text(), plant.text()
+    echo.drain()
+    assert echo.received["/joint_states"] == []
+
+    states = []
+    node.create_subscription(JointState, "/joint_states", states.append, DATA_QOS)
+    plant = graph.node("plant", "-p", "duration:=0.0")
+    assert spin_until(ex, lambda: states, 60), plant.text()
+    assert Time.from_msg(states[0].header.stamp).nanoseconds == 0
+    assert pub.get_subscription_count() == 1
+    plant.signal(signal.SIGINT)
+    assert plant.wait(30) == 0, plant.text()
+
+
 def _set(node, ex, target, name, value: ParameterValue):
     cli = node.create_client(SetParameters, f"/{target}/set_parameters")
     assert cli.wait_for_service(timeout_sec=30)

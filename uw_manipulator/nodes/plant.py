@@ -150,7 +150,26 @@ class PlantNode(SchemaNode):
                 # probe) from the first step on.
                 and self.reaches_graph(self.state_pub)
                 and self.reaches_graph(self.breakdown_pub, self.recorders)
-                and self.reaches_graph(self.marker_pub, self.recorders))
+                and self.reaches_graph(self.marker_pub, self.recorders)
+                and (any(self.values["wait_for"]) or not self.deaf_sources()))
+
+    def deaf_sources(self) -> list[str]:
+        """Nodes that publish our commands (references) but do not show a subscription to our
+        states (ticks) yet: what a graph started by hand waits for without ready flags.
+
+        Discovery announces a node's endpoints one by one, so a controller's command writer can
+        be seen before its state reader; counting readers alone then lets another subscriber
+        of the states (``ros2 topic echo``, rqt) stand in for it, and the first state is lost
+        to the controller.  A node whose name discovery has not brought yet counts as deaf."""
+        out = []
+        for their, ours in ((self.cmd_sub.topic_name, self.state_pub.topic_name),
+                            (self.ref_topic, self.clock_pub.topic_name)):
+            readers = {publisher_node(i) for i in self.get_subscriptions_info_by_topic(ours)}
+            for info in self.get_publishers_info_by_topic(their):
+                node = publisher_node(info)
+                if "_UNKNOWN_" in node or node not in readers:
+                    out.append(f"{node} publishes {their} but does not subscribe {ours}")
+        return out
 
     def on_watchdog(self):
         now = time.monotonic()
@@ -246,6 +265,8 @@ class PlantNode(SchemaNode):
         if n_sub < self.values["startup_subscribers"]:
             parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
                          f"on {self.state_pub.topic_name}")
+        if not any(self.values["wait_for"]):
+            parts += self.deaf_sources()
         matched, needed = self.clock_reaches()
         if matched < needed:
             parts.append(f"{self.clock_pub.topic_name} reaches {matched} of {needed} subscribers")
