@@ -130,6 +130,41 @@ def test_compiled_loop_stops_at_divergence():
     assert len(whole.t) == 200 and not whole.meta["diverged"]
 
 
+def test_compiled_loop_in_pieces_is_the_loop_at_once(monkeypatch):
+    """The loop runs in pieces (Ctrl-C is handled between two): pieces of 7 steps give every
+    bit of the run, its controller memory carried over, and stop at the same divergence."""
+    import uw_manipulator.simulator as sim
+
+    plant = ArmModel(ArmParams(current=(0.1, -0.05)))
+    args = dict(dt=1e-3, duration=0.3, x0=[0.1, -0.2, 0.3, 0.0])
+    whole = simulate_compiled(plant, FSMC(1e-3), SECTION42, **args)
+    weak = ArmModel(ArmParams(m1=0.01, m2=0.01, rho=0.0))
+    blown = simulate_compiled(weak, SMC(), SECTION42, duration=0.2, max_rate=1e3)
+    monkeypatch.setattr(sim, "CHUNK_STEPS", 7)
+    _same_bits(whole, simulate_compiled(plant, FSMC(1e-3), SECTION42, **args))
+    pieces = simulate_compiled(weak, SMC(), SECTION42, duration=0.2, max_rate=1e3)
+    assert pieces.meta["diverged"] and len(pieces.t) == len(blown.t)
+    _same_bits(blown, pieces, len(blown.t))
+
+
+def test_an_interrupt_between_pieces_ends_the_compiled_loop(monkeypatch):
+    import uw_manipulator.simulator as sim
+
+    calls = []
+    real = sim.K.closed_loop
+
+    def loop(*args):
+        calls.append(args[-5])                 # k0: the rows done before this piece
+        if len(calls) == 3:
+            raise KeyboardInterrupt            # what Python does with a SIGINT that came
+        return real(*args)
+    monkeypatch.setattr(sim, "CHUNK_STEPS", 50)
+    monkeypatch.setattr(sim.K, "closed_loop", loop)
+    with pytest.raises(KeyboardInterrupt):
+        simulate_compiled(ArmModel(ArmParams()), SMC(), SECTION42, duration=1.0)
+    assert calls == [0, 50, 100]
+
+
 def _digest(res, rows=None):
     h = hashlib.sha256()
     for name, col in res.columns().items():

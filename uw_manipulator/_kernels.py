@@ -627,12 +627,13 @@ def trajectory_eval(kind, TP, t, out):
 
 @njit(**_JIT)
 def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G, dt, mem,
-                U, MS, MD, MO, SL, RUNS, W, table, grid, S, use_surface, max_rate, T, X, R,
+                U, MS, MD, MO, SL, RUNS, W, table, grid, S, use_surface, max_rate, k0, T, X, R,
                 OUT):
-    """Run ``T.shape[0]`` control periods; fill the rows of ``T`` (t_k, s), ``X`` (state at t_k),
-    ``R`` (θd, θ̇d, θ̈d) and ``OUT`` (the controller's output vector).
+    """Run ``T.shape[0]`` control periods from step ``k0`` on; fill the rows of ``T`` (t_k, s),
+    ``X`` (state at t_k), ``R`` (θd, θ̇d, θ̈d) and ``OUT`` (the controller's output vector).
 
-    ``x`` (the plant state) and ``mem`` (the controller memory) are updated in place.  When
+    ``x`` (the plant state) and ``mem`` (the controller memory) are updated in place, so a run
+    called in pieces (``k0`` = the rows done so far) is the run called at once.  When
     ``max_rate`` >= 0 the loop stops after the first step whose new state is not finite or has
     |θ̇| > ``max_rate`` (rad/s).  Returns the number of rows filled.
     """
@@ -641,7 +642,7 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
     ref = np.empty((3, 2))
     out = np.empty(N_OUT)
     for k in range(n):
-        tk = (k * dt_ns) / 1e9
+        tk = ((k0 + k) * dt_ns) / 1e9
         trajectory_eval(traj_kind, TP, tk, ref)
         T[k] = tk
         X[k, :] = x

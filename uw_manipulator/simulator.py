@@ -20,6 +20,9 @@ from uw_manipulator.simtime import ns_to_s, period_ns, stamp_ns, steps_for  # no
 from uw_manipulator.trajectories import Trajectory
 
 MAX_SUBSTEP = 0.25e-3  # s, default upper bound on the RK4 step
+#: Control periods per call of the compiled loop (about 0.1-0.3 s of it here): a long
+#: ``simulate_compiled`` stops at Ctrl-C after the current piece, not at its end.
+CHUNK_STEPS = 20_000
 
 
 def default_substeps(dt: float, max_substep: float = MAX_SUBSTEP) -> int:
@@ -244,9 +247,17 @@ def simulate_compiled(plant: ArmModel, controller: Controller, trajectory: Traje
     n = steps_for(duration, stepper.dt)
     t, X, R, OUT = np.empty(n), np.empty((n, 4)), np.empty((n, 6)), np.empty((n, K.N_OUT))
     controller.reset()
-    rows = K.closed_loop(plant.P, plant.D, stepper.x, stepper.dt_ns, stepper.substeps, kind,
-                         packed, *head, controller.mem, *fuzzy,
-                         -1.0 if max_rate is None else float(max_rate), t, X, R, OUT)
+    guard = -1.0 if max_rate is None else float(max_rate)
+    rows = 0
+    # In pieces of CHUNK_STEPS: Python handles a signal (Ctrl-C) only between two calls.
+    while rows < n:
+        end = min(n, rows + CHUNK_STEPS)
+        done = K.closed_loop(plant.P, plant.D, stepper.x, stepper.dt_ns, stepper.substeps, kind,
+                             packed, *head, controller.mem, *fuzzy, guard, rows, t[rows:end],
+                             X[rows:end], R[rows:end], OUT[rows:end])
+        rows += done
+        if rows < end:
+            break                                   # diverged: max_rate stopped it
     stepper.k = rows
     return _result(t[:rows], X[:rows], R[:rows], OUT[:rows], controller, stepper,
                    "simulate_compiled", diverged=rows < n)
