@@ -240,6 +240,51 @@ def check_simulate(graph, server, tmp_path):
     assert server.popen.poll() is None
 
 
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_a_killed_simulate_client_interrupts_its_command(graph, tmp_path):
+    """A `simulate` whose launcher is killed (kill -9: no Ctrl-C to forward) is interrupted
+    in the server as by a Ctrl-C, inside its compiled loop, instead of running to its end (a
+    run of 10,000 s here: a minute or more)."""
+    (tmp_path / "elsewhere").mkdir()
+    # Started outside the checkout: it then imports the installed copy, as the command does.
+    server = Server(graph.env, cwd=tmp_path / "elsewhere")
+    graph.env["UW_MANIPULATOR_SERVER"] = server.socket
+    try:
+        check_killed_simulate(graph, server, tmp_path)
+    finally:
+        server.close()
+
+
+def check_killed_simulate(graph, server, tmp_path):
+    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "simulate", "--controller",
+                          "smc", "--params", PAPER, "--duration", "10000"], env=graph.env,
+                         cwd=tmp_path, start_new_session=True, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    (tmp_path / "cli.log").write_text("")
+    graph.procs.append(Proc(p, tmp_path / "cli.log"))
+
+    def computing():
+        for pid in children_of(server.popen.pid):
+            try:
+                if os.readlink(f"/proc/{pid}/cwd") == str(tmp_path) and cpu_seconds(pid) > 0.5:
+                    return pid
+            except OSError:
+                pass
+        return None
+    assert wait_until(computing, 60), server.log.read_text()
+    command = computing()
+    p.kill()
+    p.wait(10)
+    assert wait_until(lambda: not alive(command), 30), \
+        f"the command ran on: {cpu_seconds(command):.1f} s of CPU"
+    assert server.popen.poll() is None
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 @pytest.mark.parametrize("delay", [0.3, 3.0])
 def test_a_waiting_process_stopped_before_its_request_exits_0(sig, delay):

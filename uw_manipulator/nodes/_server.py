@@ -27,7 +27,9 @@ done the second already and wait for their request:
 A launcher may also ask for a *command* (``{"want": "command"}``; ``uw-manipulator simulate``
 does, :func:`uw_manipulator.serverlink.run_command`): the server forks a process that takes the
 command's standard streams (passed over the socket), environment, directory and arguments, runs
-it with the compiled loops already loaded, and sends back its exit code.
+it with the compiled loops already loaded, and sends back its exit code.  A launcher that dies
+first (end of file on the connection: its forwarding of Ctrl-C went with it) interrupts the
+command as a Ctrl-C would.
 
 The waiting processes import rclpy but create no context: no DDS participant exists before a
 request says which domain and environment to use.
@@ -42,6 +44,7 @@ import select
 import signal
 import socket
 import sys
+import threading
 import time
 
 from uw_manipulator import names, paths, serverlink
@@ -230,6 +233,18 @@ def warm_commands() -> None:
     _zygote.warm_inspect_cache()
 
 
+def _interrupt_when_gone(conn: socket.socket, done: threading.Event) -> None:
+    """SIGINT to this process once the launcher at the other end of ``conn`` has gone (end of
+    file: it sends nothing after its request) while the command still runs."""
+    try:
+        while conn.recv(64):
+            pass
+    except OSError:
+        pass
+    if not done.is_set():
+        os.kill(os.getpid(), signal.SIGINT)
+
+
 def _command(conn: socket.socket, close=()) -> int:
     """Fork a process that runs one command for the launcher at the other end of ``conn``
     (:func:`uw_manipulator.serverlink.run_command`): with its standard streams, environment,
@@ -238,6 +253,7 @@ def _command(conn: socket.socket, close=()) -> int:
     if pid:
         return pid
     code = 1
+    done = threading.Event()
     try:
         for s in close:
             s.close()
@@ -257,6 +273,8 @@ def _command(conn: socket.socket, close=()) -> int:
             os.close(fd)
         _zygote.adopt(request)
         sys.argv = ["uw-manipulator", *request["argv"]]
+        # Served commands fork nothing (SERVED: simulate), so a thread here is safe.
+        threading.Thread(target=_interrupt_when_gone, args=(conn, done), daemon=True).start()
         from uw_manipulator import cli
         code = cli.main(request["argv"])
     except SystemExit as exc:
@@ -264,6 +282,7 @@ def _command(conn: socket.socket, close=()) -> int:
     except BaseException:
         import traceback
         traceback.print_exc()
+    done.set()
     _boot.flush_streams()               # the output before the exit code that ends the client
     try:
         serverlink.send_line(conn, {"exit": code})
