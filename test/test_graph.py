@@ -5,6 +5,7 @@ id at the end (graphutil.GraphHarness), and each test has its own ROS domain.
 """
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -165,8 +166,13 @@ def test_controller_stops_replying_ends_plant_within_timeout(graph):
                        "-p", "publish_markers:=false")
     graph.probe().wait_for_messages("/joint_states", JointState)
     ctrl.signal(signal.SIGKILL)
+    # The killed controller's reader stays matched until its lease ends: the plant waits for
+    # its acknowledgement (8 s) unless asked to stop, as a user would with Ctrl-C.
+    assert plant.wait_for(r"within command_timeout=1\.0 s", 30), plant.text()
+    plant.signal(signal.SIGINT)
     assert plant.wait(30) == 1
-    assert "within command_timeout=1.0 s" in plant.text()
+    assert "not acknowledged by every subscriber (asked to stop meanwhile): /joint_states" \
+        in plant.text(), plant.text()
 
 
 def test_second_controller_ends_plant_with_error(graph):
@@ -297,6 +303,39 @@ def test_run_reports_failing_node(graph, tmp_path):
                   str(bad), "--duration", "1")
     assert r.returncode == 1
     assert "fsmc_controller failed (exit 1)" in r.stderr and "'kd' = [0.0, 5.0]" in r.stderr
+
+
+def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_path):
+    """A controller killed mid-run (a crash): `run` fails naming it, the bag is closed with
+    nothing lost, and the nodes that published to it are told (SIGTERM after their SIGINT)
+    not to wait for the acknowledgements it will never send (its readers stay matched 20 s)."""
+    bag, logs = tmp_path / "bag", tmp_path / "logs"
+    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+                          "smc", "--params", PAPER, "--duration", "0", "--bag", str(bag),
+                          "--log-dir", str(logs)],
+                         env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    (tmp_path / "cli.log").write_text("")
+    graph.procs.append(Proc(p, tmp_path / "cli.log"))
+    graph.probe().wait_for_messages("/joint_states", JointState, 50)
+
+    def controller():
+        for pid in graph_processes(logs):
+            try:
+                if os.readlink(f"/proc/{pid}/fd/1") == str(logs / "smc_controller.log"):
+                    return pid
+            except OSError:
+                pass
+        return None
+    assert wait_until(controller, 30)
+    os.kill(controller(), signal.SIGKILL)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 1 and "smc_controller failed (exit -9)" in err, out + err
+    for name, topic in (("plant", "/joint_states"), ("trajectory", "/reference_trajectory")):
+        text = (logs / f"{name}.log").read_text()
+        assert f"(asked to stop meanwhile): {topic}" in text, text
+    assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
+    assert not graph_processes(logs)
 
 
 def test_consecutive_short_runs_never_fail(graph, tmp_path):

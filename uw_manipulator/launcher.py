@@ -30,6 +30,10 @@ from uw_manipulator.nodes._zygote import die_with_parent
 FINISH_GRACE_S = 20.0
 #: After a failure or Ctrl-C: how long the nodes get after SIGINT before SIGKILL (s).
 STOP_TIMEOUT_S = 15.0
+#: After a node failed: how long each node stopped gets before a SIGTERM tells it not to wait
+#: for acknowledgements (s).  A crashed node's readers stay matched until their lease ends
+#: (20 s), and every node that published to it would wait its full ACK_TIMEOUT_S for them.
+INSIST_AFTER_S = 1.0
 POLL_S = 0.02
 RUN_DIR_ENV = "UW_GRAPH_RUN_DIR"
 #: In a run directory: the processes of a graph forked by a warm server (pid, start time).
@@ -419,11 +423,14 @@ class Graph:
             (tick or time.sleep)(POLL_S)
         return True
 
-    def stop(self, timeout: float = STOP_TIMEOUT_S) -> dict[str, int]:
+    def stop(self, timeout: float = STOP_TIMEOUT_S,
+             insist_after: float | None = None) -> dict[str, int]:
         """SIGINT to one node at a time, in :data:`uw_manipulator.names.STOP_ORDER` (plant
         first, recorder last, so it keeps receiving while the others wait for its
-        acknowledgements), each once the one before has exited; SIGKILL to what is left after
-        ``timeout`` in all, or at once on a second Ctrl-C; exit codes.
+        acknowledgements), each once the one before has exited; with ``insist_after``, a
+        SIGTERM to a node still there after that long (it then stops waiting for
+        acknowledgements); SIGKILL to what is left after ``timeout`` in all, or at once on a
+        second Ctrl-C; exit codes.
 
         One at a time because a node stopped while a peer's departure is being processed can
         spin in ``destroy_node`` (eProsima/Fast-DDS#6513, see
@@ -437,6 +444,11 @@ class Graph:
                     continue
                 try:
                     p.popen.send_signal(signal.SIGINT)
+                    if insist_after is not None:
+                        try:
+                            p.popen.wait(min(insist_after, max(0.1, end - time.monotonic())))
+                        except subprocess.TimeoutExpired:
+                            p.popen.send_signal(signal.SIGTERM)
                     p.popen.wait(max(0.1, end - time.monotonic()))
                 except ProcessLookupError:
                     continue
@@ -533,6 +545,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
         files += ["-r", f"__ns:=/{namespace.strip('/')}"]
     overlay_file = graphspec.write_overlay(run_dir / "run_overrides.yaml", overlay)
     message = ""
+    failed = False              # a node failed: the others need not wait for its readers
     watcher = None
     plant_done = all_done = None
     try:
@@ -571,6 +584,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
             message = (f"{late} still running {finish_grace:g} s after the plant finished; "
                        "stopped with SIGINT")
     except _GraphError as err:
+        failed = True
         if graph.zygote is not None and err.proc.popen._pid is None:
             # The zygote could not fork this node: its own log says why.
             why = graph.zygote.error or "see its log"
@@ -588,7 +602,8 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
                 watcher.spin_once(0.0)      # the last statistics
             finally:
                 watcher.close()
-    codes = graph.stop(stop_timeout) if graph.running() else graph.codes()
+    codes = (graph.stop(stop_timeout, INSIST_AFTER_S if failed else None) if graph.running()
+             else graph.codes())
     if graph.zygote is not None:
         graph.reap_zygote()
     bad = {n: c for n, c in codes.items() if c != 0}

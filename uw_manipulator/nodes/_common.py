@@ -287,7 +287,7 @@ class SchemaNode(Node):
             self._sim_tick.clock = stamp
             ts.clock_callback(self._sim_tick)
 
-    def wait_for_predecessors(self, timeout: float, serve=None) -> None:
+    def wait_for_predecessors(self, timeout: float, serve=None, give_up=None) -> None:
         """Wait (at most ``timeout`` wall s) until the nodes of our namespace that leave a graph
         before us (:data:`uw_manipulator.names.STOP_ORDER`) are gone from the graph.
 
@@ -296,7 +296,8 @@ class SchemaNode(Node):
         (eProsima/Fast-DDS#6513): a node deleting its participant while a peer leaves can spin
         for ever.  Leaving one after the other, each once the departure before it has been
         seen, keeps such callbacks out of the way, for a run that ends by itself and for a
-        graph stopped at once (Ctrl-C on ``ros2 launch``) alike."""
+        graph stopped at once (Ctrl-C on ``ros2 launch``) alike.  A node that was killed
+        stays in the graph until its lease ends (20 s): ``give_up()`` ends the wait early."""
         rank = names.stop_rank(self.get_name())
         if not rank:
             return
@@ -305,17 +306,19 @@ class SchemaNode(Node):
         def before_us(name, namespace):
             r = names.stop_rank(name)
             return namespace == ns and r is not None and r < rank
-        _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S, serve)
+        _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S, serve, give_up)
 
-    def wait_for_acks(self, timeout: float, serve=None) -> list[str]:
+    def wait_for_acks(self, timeout: float, serve=None, give_up=None) -> list[str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
         acknowledged what this node published; the topics still unacknowledged.
 
         Returns at once when everything is acknowledged already (the normal end of a run); only
-        a subscriber that really lags (a frozen recorder) makes it wait.  A node that exits
-        right after its last publish would take with it whatever such a subscriber had not
-        received yet: a reliable writer resends only while it lives.  ``serve()``, called
-        between checks, keeps the node's services answering meanwhile.
+        a subscriber that really lags (a frozen recorder) makes it wait, or one that died
+        (killed: it stays matched until its lease ends, 20 s).  A node that exits right after
+        its last publish would take with it whatever a lagging subscriber had not received
+        yet: a reliable writer resends only while it lives.  ``serve()``, called between
+        checks, keeps the node's services answering meanwhile; the wait ends early once
+        ``give_up()`` is true.
         """
         end = time.monotonic() + timeout
         pending = list(self.publishers)
@@ -329,7 +332,7 @@ class SchemaNode(Node):
                 except Exception:  # destroyed meanwhile: nothing to wait for
                     continue
             pending = still
-            if not pending or time.monotonic() >= end:
+            if not pending or time.monotonic() >= end or (give_up is not None and give_up()):
                 break
             if serve is not None:
                 serve()
@@ -434,26 +437,34 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         code = 1
     finally:
         if node is not None:
-            code = _teardown(node, loop, code)
+            code = _teardown(node, loop, code, stop)
         rclpy.try_shutdown()
     return code
 
 
-def _teardown(node: SchemaNode, loop, code: int) -> int:
+def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop) -> int:
     """The nodes before us gone, clean-up, acknowledgements (services answered all along), then
     the node's entities."""
     serve = loop.serve_services if loop is not None else None
+    # A stop signal beyond the one that ended the loop (any, for a node that finished by
+    # itself; a second after a Ctrl-C, whenever it came) means: do not wait for other nodes
+    # any longer.  Counted, not timed: the watcher thread may count the first one late.
+    asked = 1 if stop.requested else 0
+
+    def insisted() -> bool:
+        return stop.count > asked
     if node.leaving_with_graph:
-        node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve)
+        node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve, insisted)
     try:
         node.on_shutdown()
     except Exception as exc:  # a failing clean-up must not hide the exit status
         print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr, flush=True)
         code = code or 1
-    missing = node.wait_for_acks(ACK_TIMEOUT_S, serve)
+    missing = node.wait_for_acks(ACK_TIMEOUT_S, serve, insisted)
     if missing:
-        print(f"[{node.get_name()}] not acknowledged by every subscriber within "
-              f"{ACK_TIMEOUT_S:g} s: {', '.join(missing)}", file=sys.stderr, flush=True)
+        why = "asked to stop meanwhile" if insisted() else f"within {ACK_TIMEOUT_S:g} s"
+        print(f"[{node.get_name()}] not acknowledged by every subscriber ({why}): "
+              f"{', '.join(missing)}", file=sys.stderr, flush=True)
     # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1) rather
     # than hang the graph's stop.  It covers destroying the node (which deletes the DDS
     # participant) and rclpy's shutdown, nothing after: armed over the interpreter's exit too,

@@ -97,14 +97,17 @@ class SignalStop:
     to the wake-up pipe; the watcher thread reads it, records it and wakes the loop, whose
     :meth:`WaitLoop.spin` then returns.  Before the loop spins (the node is still being built)
     the Python-level handler raises KeyboardInterrupt in the main thread instead.  Signals after
-    the first change nothing: the stop is already under way, and a sender who insists can
-    SIGKILL.  An inherited SIG_IGN (a background job) is overridden, as rclpy does.
+    the first do not start another stop; :attr:`count` lets the teardown see that the sender
+    insists (a second Ctrl-C, ``ros2 launch``'s SIGTERM after its SIGINT) and stop waiting for
+    acknowledgements.  An inherited SIG_IGN (a background job) is overridden, as rclpy does.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.signum: int | None = None
+        #: Stop signals seen so far (by the watcher thread).
+        self.count = 0
         self._lock = threading.Lock()
         self._loop: WaitLoop | None = None
         self._building = True
@@ -138,6 +141,7 @@ class SignalStop:
             with self._lock:
                 if self.signum is None:
                     self.signum = hit[0]
+                self.count += len(hit)
                 loop = self._loop
             if loop is not None:
                 loop.wake()
@@ -342,7 +346,8 @@ def spin(node, stop: SignalStop | None = None) -> None:
         loop.destroy()
 
 
-def wait_until_gone(node, leaving, timeout: float, settle: float, idle=None) -> bool:
+def wait_until_gone(node, leaving, timeout: float, settle: float, idle=None,
+                    give_up=None) -> bool:
     """Wait (at most ``timeout`` wall s) until no node for which ``leaving(name, namespace)``
     holds is in the graph any more, and ``settle`` s after that; whether that happened.
 
@@ -350,11 +355,12 @@ def wait_until_gone(node, leaving, timeout: float, settle: float, idle=None) -> 
     lock that callback needs (eProsima/Fast-DDS#6513): deleting ours while a peer's departure is
     being processed can spin for ever.  A peer's node leaves the graph first, its participant
     just after; ``settle`` covers the second.  ``idle(timeout_ns)`` is called between looks (a
-    node keeps answering its services there); by default the thread sleeps 5 ms.
+    node keeps answering its services there); by default the thread sleeps 5 ms.  The wait ends
+    (False) as soon as ``give_up()``, if given, is true.
     """
     end = time.monotonic() + timeout
     gone_at = None
-    while time.monotonic() < end:
+    while time.monotonic() < end and not (give_up is not None and give_up()):
         present = any(leaving(n, ns) for n, ns in node.get_node_names_and_namespaces())
         now = time.monotonic()
         if present:
