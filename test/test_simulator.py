@@ -142,9 +142,16 @@ def test_compiled_loop_in_pieces_is_the_loop_at_once(monkeypatch):
     blown = simulate_compiled(weak, SMC(), SECTION42, duration=0.2, max_rate=1e3)
     monkeypatch.setattr(sim, "CHUNK_STEPS", 7)
     _same_bits(whole, simulate_compiled(plant, FSMC(1e-3), SECTION42, **args))
-    pieces = simulate_compiled(weak, SMC(), SECTION42, duration=0.2, max_rate=1e3)
-    assert pieces.meta["diverged"] and len(pieces.t) == len(blown.t)
-    _same_bits(blown, pieces, len(blown.t))
+    # Pieces of 7, and pieces that end on the very step that diverges.
+    for size in (7, len(blown.t)):
+        monkeypatch.setattr(sim, "CHUNK_STEPS", size)
+        pieces = simulate_compiled(weak, SMC(), SECTION42, duration=0.2, max_rate=1e3)
+        assert pieces.meta["diverged"] and len(pieces.t) == len(blown.t), size
+        _same_bits(blown, pieces, len(blown.t))
+    # A run that diverges on its last step says so too.
+    last = simulate_compiled(weak, SMC(), SECTION42, duration=len(blown.t) * 1e-3,
+                             max_rate=1e3)
+    assert last.meta["diverged"] and len(last.t) == len(blown.t)
 
 
 def test_an_interrupt_between_pieces_ends_the_compiled_loop(monkeypatch):

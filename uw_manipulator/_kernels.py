@@ -635,7 +635,8 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
     ``x`` (the plant state) and ``mem`` (the controller memory) are updated in place, so a run
     called in pieces (``k0`` = the rows done so far) is the run called at once.  When
     ``max_rate`` >= 0 the loop stops after the first step whose new state is not finite or has
-    |θ̇| > ``max_rate`` (rad/s).  Returns the number of rows filled.
+    |θ̇| > ``max_rate`` (rad/s).  Returns the number of rows filled, negated when the loop
+    stopped so (even on its last row).
     """
     n = T.shape[0]
     h = (dt_ns / 1e9) / substeps
@@ -656,7 +657,7 @@ def closed_loop(P, D, x, dt_ns, substeps, traj_kind, TP, mode, Pn, use_model, G,
         if max_rate >= 0.0:
             if not (math.isfinite(x[0]) and math.isfinite(x[1]) and abs(x[2]) <= max_rate
                     and abs(x[3]) <= max_rate):
-                return k + 1
+                return -(k + 1)
     return n
 
 

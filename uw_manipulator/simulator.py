@@ -249,17 +249,17 @@ def simulate_compiled(plant: ArmModel, controller: Controller, trajectory: Traje
     controller.reset()
     guard = -1.0 if max_rate is None else float(max_rate)
     rows = 0
+    diverged = False
     # In pieces of CHUNK_STEPS: Python handles a signal (Ctrl-C) only between two calls.
-    while rows < n:
+    while rows < n and not diverged:
         end = min(n, rows + CHUNK_STEPS)
         done = K.closed_loop(plant.P, plant.D, stepper.x, stepper.dt_ns, stepper.substeps, kind,
                              packed, *head, controller.mem, *fuzzy, guard, rows, t[rows:end],
                              X[rows:end], R[rows:end], OUT[rows:end])
-        rows += done
-        if rows < end:
-            break                                   # diverged: max_rate stopped it
+        diverged = done < 0                         # max_rate stopped it (negated count)
+        rows += abs(done)
     stepper.k = rows
     return _result(t[:rows], X[:rows], R[:rows], OUT[:rows], controller, stepper,
-                   "simulate_compiled", diverged=rows < n)
+                   "simulate_compiled", diverged=diverged)
 
 
