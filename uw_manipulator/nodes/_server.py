@@ -255,40 +255,47 @@ def _command(conn: socket.socket, close=()) -> int:
     code = 1
     done = threading.Event()
     try:
-        for s in close:
-            s.close()
-        os.setpgid(0, 0)                # not the server's: a Ctrl-C there is not for it
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        _zygote.set_parent_death_signal(0)
-        conn.settimeout(None)
-        serverlink.send_line(conn, {"ready": True, "pid": os.getpid()})
-        data, fds, _, _ = socket.recv_fds(conn, 1 << 16, 3)
-        request, _ = serverlink.read_line(conn, data)
-        print(f"uw-manipulator serve: running `{' '.join(request['argv'])}` (pid "
-              f"{os.getpid()})", file=sys.stderr, flush=True)
-        sys.stdout.flush()
-        for i, fd in enumerate(fds):
-            os.dup2(fd, i)
-            os.close(fd)
-        _zygote.adopt(request)
-        sys.argv = ["uw-manipulator", *request["argv"]]
-        # Served commands fork nothing (SERVED: simulate), so a thread here is safe.
-        threading.Thread(target=_interrupt_when_gone, args=(conn, done), daemon=True).start()
-        from uw_manipulator import cli
-        code = cli.main(request["argv"])
-    except SystemExit as exc:
-        code = _boot.exit_code(exc)
-    except BaseException:
-        import traceback
-        traceback.print_exc()
-    done.set()
-    _boot.flush_streams()               # the output before the exit code that ends the client
-    try:
-        serverlink.send_line(conn, {"exit": code})
-    except OSError:
-        pass
-    os._exit(0)
+        try:
+            for s in close:
+                s.close()
+            os.setpgid(0, 0)                # not the server's: a Ctrl-C there is not for it
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            _zygote.set_parent_death_signal(0)
+            conn.settimeout(None)
+            serverlink.send_line(conn, {"ready": True, "pid": os.getpid()})
+            data, fds, _, _ = socket.recv_fds(conn, 1 << 16, 3)
+            request, _ = serverlink.read_line(conn, data)
+            print(f"uw-manipulator serve: running `{' '.join(request['argv'])}` (pid "
+                  f"{os.getpid()})", file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            for i, fd in enumerate(fds):
+                os.dup2(fd, i)
+                os.close(fd)
+            _zygote.adopt(request)
+            sys.argv = ["uw-manipulator", *request["argv"]]
+            # Served commands fork nothing (SERVED: simulate), so a thread here is safe.
+            threading.Thread(target=_interrupt_when_gone, args=(conn, done),
+                             daemon=True).start()
+            from uw_manipulator import cli
+            code = cli.main(request["argv"])
+        except SystemExit as exc:
+            code = _boot.exit_code(exc)
+        except BaseException:
+            import traceback
+            traceback.print_exc()
+        # The command is over: a late Ctrl-C (forwarded, or from the watcher) changes nothing.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        done.set()
+        _boot.flush_streams()           # the output before the exit code that ends the client
+        try:
+            serverlink.send_line(conn, {"exit": code})
+        except OSError:
+            pass
+    finally:
+        # Whatever happened, this process never returns into the server's loop (it would run
+        # the server's clean-up: remove its socket).
+        os._exit(0)
 
 
 def _read_hello(conn: socket.socket) -> dict | None:
