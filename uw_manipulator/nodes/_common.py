@@ -41,6 +41,9 @@ STEADY = ClockType.STEADY_TIME
 #: How long a stopping node waits for its subscribers to acknowledge what it published (s):
 #: samples a lagging reader missed are resent only after Fast DDS's next heartbeat (3 s).
 ACK_TIMEOUT_S = 8.0
+#: ... and at least this long, even when asked to stop waiting (a live subscriber's last
+#: acknowledgement is a heartbeat away, 100 ms).
+ACK_MIN_S = 0.2
 #: How often controllers and trajectory check that their input has a single source (wall s),
 #: and how long a second source is tolerated once the node runs (wall s).
 SOURCE_CHECK_S = 0.1
@@ -320,7 +323,8 @@ class SchemaNode(Node):
         checks, keeps the node's services answering meanwhile; the wait ends early once
         ``give_up()`` is true.
         """
-        end = time.monotonic() + timeout
+        start = time.monotonic()
+        end = start + timeout
         pending = list(self.publishers)
         slice_ = Duration(nanoseconds=1_000_000)
         while pending:
@@ -332,7 +336,9 @@ class SchemaNode(Node):
                 except Exception:  # destroyed meanwhile: nothing to wait for
                     continue
             pending = still
-            if not pending or time.monotonic() >= end or (give_up is not None and give_up()):
+            now = time.monotonic()
+            if not pending or now >= end or (give_up is not None and give_up()
+                                              and now - start >= ACK_MIN_S):
                 break
             if serve is not None:
                 serve()
@@ -416,11 +422,13 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = loop = None
     code = 0
+    signalled = False               # the loop ended because of a stop signal
     try:
         node = factory()
         lower_priority(node.values.get("nice", 0))
         loop = _spin.WaitLoop(node, stop)
         loop.spin(getattr(node, "after_round", None))
+        signalled = True
     except StartupError as exc:
         name = name or getattr(factory, "NODE_NAME", "node")
         print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
@@ -432,24 +440,27 @@ def run_node(factory, args=None, name: str | None = None) -> int:
             print(f"[{node.get_name() if node else 'node'}] {fin}", file=stream, flush=True)
     except KeyboardInterrupt:           # a signal while the node was being built
         code = 0
+        signalled = True
     except Exception:
         traceback.print_exc()
         code = 1
     finally:
         if node is not None:
-            code = _teardown(node, loop, code, stop)
+            code = _teardown(node, loop, code, stop, signalled)
         rclpy.try_shutdown()
     return code
 
 
-def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop) -> int:
+def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop,
+              signalled: bool) -> int:
     """The nodes before us gone, clean-up, acknowledgements (services answered all along), then
-    the node's entities."""
+    the node's entities.  ``signalled``: a stop signal ended the node."""
     serve = loop.serve_services if loop is not None else None
+    stop.tearing_down()
     # A stop signal beyond the one that ended the loop (any, for a node that finished by
     # itself; a second after a Ctrl-C, whenever it came) means: do not wait for other nodes
     # any longer.  Counted, not timed: the watcher thread may count the first one late.
-    asked = 1 if stop.requested else 0
+    asked = 1 if signalled else 0
 
     def insisted() -> bool:
         return stop.count > asked

@@ -146,6 +146,12 @@ class SignalStop:
             if loop is not None:
                 loop.wake()
 
+    def tearing_down(self) -> None:
+        """The node is being torn down: signals from now on are counted, never raised (the
+        teardown must finish even if the node was still being built when it was stopped)."""
+        with self._lock:
+            self._building = False
+
     def attach(self, loop: "WaitLoop") -> bool:
         """Let a signal wake ``loop``; False if one has arrived already."""
         with self._lock:
