@@ -151,11 +151,14 @@ class PlantNode(SchemaNode):
                 and self.reaches_graph(self.state_pub)
                 and self.reaches_graph(self.breakdown_pub, self.recorders)
                 and self.reaches_graph(self.marker_pub, self.recorders)
-                and (any(self.values["wait_for"]) or not self.deaf_sources()))
+                and (not self.lockstep or any(self.values["wait_for"])
+                     or not self.deaf_sources()))
 
     def deaf_sources(self) -> list[str]:
         """Nodes that publish our commands (references) but do not show a subscription to our
-        states (ticks) yet: what a graph started by hand waits for without ready flags.
+        states (ticks) yet: what a lockstep graph started by hand waits for without ready flags
+        (a ``ros2 topic pub`` of commands cannot drive a lockstep plant anyway: it answers no
+        state).
 
         Discovery announces a node's endpoints one by one, so a controller's command writer can
         be seen before its state reader; counting readers alone then lets another subscriber
@@ -265,7 +268,7 @@ class PlantNode(SchemaNode):
         if n_sub < self.values["startup_subscribers"]:
             parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
                          f"on {self.state_pub.topic_name}")
-        if not any(self.values["wait_for"]):
+        if self.lockstep and not any(self.values["wait_for"]):
             parts += self.deaf_sources()
         matched, needed = self.clock_reaches()
         if matched < needed:
