@@ -72,7 +72,7 @@ def pytest_sessionfinish(session, exitstatus):
         # Fast DDS segment in /dev/shm.  Remove those of this run only.
         from uw_manipulator import shm
 
-        n, size = shm.remove_abandoned(min_age=0.5, since=session.config._uw_started)
+        n, size = shm.remove_abandoned(min_age=5.0, since=session.config._uw_started)
         if n:
             session.config._uw_shm_note = (f"removed {n} files ({size / 2**20:.1f} MiB) of Fast "
                                            "DDS segments that killed test processes left in "

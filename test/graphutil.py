@@ -68,6 +68,13 @@ def wait_until(cond, timeout: float = 60.0, poll: float = 0.005) -> bool:
     return True
 
 
+def catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` catches ``signum`` (/proc/PID/status SigCgt)."""
+    line = [ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+            if ln.startswith("SigCgt:")][0]
+    return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
+
+
 def graph_env(domain: int) -> dict:
     env = dict(os.environ)
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",

@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
 from conftest import REPO
-from graphutil import Proc, wait_until
+from graphutil import Proc, catches, wait_until
 from uw_manipulator import config, graphspec
 from uw_manipulator.bag import read_metadata, read_run
 from uw_manipulator.launcher import graph_processes
@@ -252,13 +251,6 @@ def test_signals_end_every_node_with_0(graph, tmp_path, sig):
     assert (tmp_path / "b" / "metadata.yaml").exists()
 
 
-def _handlers_installed(pid: int, signum: int) -> bool:
-    """Whether process ``pid`` catches ``signum`` (/proc/PID/status SigCgt)."""
-    line = [ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
-            if ln.startswith("SigCgt:")][0]
-    return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
-
-
 @pytest.mark.parametrize("entry", ["launcher", "cli"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig, entry):
@@ -273,7 +265,7 @@ def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig, entry):
     # Python itself catches SIGINT from the start; SIGTERM only once the entry point has taken
     # both over.  From then until the node runs, the imports (numba, rclpy) take a second.
     ready = wait_until(
-        lambda: p.popen.poll() is not None or _handlers_installed(p.popen.pid, signal.SIGTERM),
+        lambda: p.popen.poll() is not None or catches(p.popen.pid, signal.SIGTERM),
         timeout=30)
     assert ready and p.popen.poll() is None, p.text()
     assert "controller" not in p.text()          # it has not started its node

@@ -16,7 +16,7 @@ import pytest
 from sensor_msgs.msg import JointState
 
 from conftest import REPO
-from graphutil import Proc, wait_until
+from graphutil import Proc, catches, wait_until
 from uw_manipulator import paths
 from uw_manipulator.bag import read_metadata, read_run
 from uw_manipulator.launcher import graph_processes
@@ -296,7 +296,10 @@ def test_a_waiting_process_stopped_before_its_request_exits_0(sig, delay):
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         import time
-        time.sleep(delay)             # in its imports (0.3 s) or waiting on its pipe (3 s)
+        # Once our entry point has taken the signals (SIGTERM caught: Python's own start-up
+        # before that is out of our hands), in its imports (0.3 s) or waiting on its pipe (3 s).
+        assert wait_until(lambda: p.poll() is not None or catches(p.pid, signal.SIGTERM), 30)
+        time.sleep(delay)
         p.send_signal(sig)
         _, err = p.communicate(timeout=30)
     finally:
