@@ -6,6 +6,7 @@ Markdown table).  Every process
 it starts runs in its own ROS domain and process group and is ended by its id.
 """
 
+import json
 import os
 import re
 import signal
@@ -119,8 +120,12 @@ pub = node.create_publisher(Float64MultiArray, '/blast', DATA_QOS)
 while pub.get_subscription_count() < 1:
     rclpy.spin_once(node, timeout_sec=0.01)
 data = serialize_message(Float64MultiArray(data=[0.5] * size))
+# The first message, acknowledged before the timed rest: the recorder's reader has matched us
+# (a writer may see its reader before the reader sees it; what it sends meanwhile is lost).
+pub.publish(data)
+pub.wait_for_all_acked(Duration(seconds=30))
 t0 = time.perf_counter()
-for i in range(n):
+for i in range(1, n):
     if rate > 0:
         # Sleep once ahead by a millisecond (a burst of rate/1000 messages, then a rest), as a
         # real publisher does: a spinning pacer would take a whole core of the two.
@@ -130,7 +135,7 @@ for i in range(n):
     pub.publish(data)
 sent = time.perf_counter() - t0
 pub.wait_for_all_acked(Duration(seconds=30))
-print(f"sent {n} in {sent:.3f} s")
+print(f"sent {n - 1} in {sent:.3f} s")
 """
 
 
@@ -148,13 +153,16 @@ def recorder_throughput(tmp: Path, compression: str, n=20000, size=16, rate=0.0)
     try:
         out = subprocess.run([sys.executable, "-c", BLASTER, str(n), str(size), str(rate)],
                              env=env, timeout=300, capture_output=True, text=True)
-        sent_s = float(out.stdout.split()[3])
+        sent_s = float(out.stdout.split()[3])      # the n - 1 after the first
     finally:
         os.killpg(rec.pid, signal.SIGINT)
         rec.wait(60)
     recorded = sum(1 for _ in iter_messages(bag, ["/blast"]))
-    lost = int(read_metadata(bag)["custom_data"]["lost_messages_total"])
-    return {"recorded": recorded, "lost": lost, "sent_rate": n / sent_s,
+    custom = read_metadata(bag)["custom_data"]
+    lost = int(custom["lost_messages_total"])
+    # Sent before the first that reached the recorder (its reader matched the writer late).
+    early = json.loads(custom.get("missed_before_first", "{}")).get("/blast", 0)
+    return {"recorded": recorded, "lost": lost, "early": early, "sent_rate": (n - 1) / sent_s,
             "mb_s": recorded * (8 * size + 8) / 1e6 / sent_s,
             "file_mb": (bag / f"{bag.name}_0.mcap").stat().st_size / 1e6}
 
@@ -239,7 +247,8 @@ def main(argv=None):
                     what = f"paced at {rate:,} msg/s" if rate else "as fast as it can"
                     print(f"| recorder, zstd, {8 * size + 8} B messages, publisher {what} | "
                           f"{r['sent_rate']:,.0f} msg/s sent ({r['mb_s']:.1f} MB/s recorded): "
-                          f"{r['recorded']} recorded, {r['lost']} lost |", flush=True)
+                          f"{r['recorded']} recorded, {r['lost']} lost, {r['early']} sent "
+                          "before the first that reached it |", flush=True)
 
 
 if __name__ == "__main__":
