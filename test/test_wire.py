@@ -134,30 +134,34 @@ def test_a_reply_waits_until_the_controller_knows_a_command_subscriber(graph, ro
 def test_a_plant_started_by_hand_waits_for_its_controllers_state_reader(graph, ros):
     """Without ready flags (nodes started one by one), another subscriber of the states (an
     echo) must not stand in for the controller: a plant that sees the controller's command
-    writer but not its state reader waits, names it if that never comes, and once it does,
-    the controller's first state is the run's first (t = 0)."""
+    writer but not its state reader waits and says so on /diagnostics; once the reader comes,
+    the controller's first state is the run's first (t = 0) and the warning is cleared."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.time import Time
 
     node, ex = ros
     echo = graph.probe("echo")
-    heard = echo.subscribe("/joint_states", JointState)
+    echo.subscribe("/joint_states", JointState)
+    reports = []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: reports.extend(m.status), 10)
     pub = node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
     graph.node("trajectory")
-    # The plant must have seen both of us before its start-up ends (under load discovery took
-    # 3 s once): wait until we see it, and give it 8 s in all.
-    plant = graph.node("plant", "-p", "duration:=0.0", "-p", "startup_timeout:=8.0")
-    assert spin_until(ex, lambda: pub.get_subscription_count() >= 1
-                      and heard.get_publisher_count() >= 1, 30), plant.text()
-    assert plant.wait(60) == 1
-    assert "/tester publishes /effort_controller/commands but does not subscribe " \
-           "/joint_states" in plant.text(), plant.text()
+    plant = graph.node("plant", "-p", "duration:=0.0")
+    deaf = "/tester publishes /effort_controller/commands but does not subscribe /joint_states"
+
+    def said(level, text):
+        return any(r.name == "plant: start-up" and r.level == level and text in r.message
+                   for r in reports)
+    assert spin_until(ex, lambda: said(DiagnosticStatus.WARN, deaf), 60), plant.text()
+    assert deaf in plant.text()                     # the same in its log, for a terminal
     echo.drain()
     assert echo.received["/joint_states"] == []
 
     states = []
     node.create_subscription(JointState, "/joint_states", states.append, DATA_QOS)
-    plant = graph.node("plant", "-p", "duration:=0.0")
-    assert spin_until(ex, lambda: states, 60), plant.text()
+    assert spin_until(ex, lambda: states and said(DiagnosticStatus.OK, "stepping"), 60), \
+        plant.text()
     assert Time.from_msg(states[0].header.stamp).nanoseconds == 0
     assert pub.get_subscription_count() == 1
     plant.signal(signal.SIGINT)

@@ -38,6 +38,11 @@ LATENCY_WINDOW = 100000
 SETTLE_S = 0.2
 #: How often the plant looks at the graph before the first step, and while it runs (wall s).
 STARTUP_POLL_S = 0.01
+#: A plant still waiting for its graph this long after it came up says what it waits for, in
+#: its log and on /diagnostics, and again whenever that changes (looked at every
+#: STARTUP_REPORT_POLL_S); ``startup_timeout`` only ends the wait (wall s).
+STARTUP_REPORT_S = 2.0
+STARTUP_REPORT_POLL_S = 0.5
 WATCH_S = 0.05
 
 
@@ -112,6 +117,9 @@ class PlantNode(SchemaNode):
         # command does not come, for the timeout message.
         self.reports: dict[str, DiagnosticStatus] = {}
         self.create_subscription(DiagnosticArray, names.DIAGNOSTICS, self.on_diagnostics, 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+        self.waiting_report: str | None = None      # what the last start-up report said
+        self.next_report = 0.0
         self.take_over_sim_clock()      # the plant makes /clock: no need to read it back
         self._clock_msg = Clock()
         self._state_msg = JointState()
@@ -187,6 +195,9 @@ class PlantNode(SchemaNode):
                 self.ready_since = None
                 if now - self.t_start_wall > self.values["startup_timeout"]:
                     raise NodeFinished(1, "error: " + self.missing_description())
+                if now - self.t_start_wall >= STARTUP_REPORT_S and now >= self.next_report:
+                    self.next_report = now + STARTUP_REPORT_POLL_S
+                    self.report_waiting(self.missing_description())
             return
         if self.lockstep:
             n_pub = self.cmd_sub.get_publisher_count()
@@ -252,8 +263,26 @@ class PlantNode(SchemaNode):
                                                           on_clock, 10, raw=True)
 
     def on_diagnostics(self, msg: DiagnosticArray):
+        own = f"{self.get_name()}:"
         for st in msg.status:
-            self.reports[st.name] = st
+            if not st.name.startswith(own):     # our own start-up reports come back to us
+                self.reports[st.name] = st
+
+    def report_waiting(self, what: str | None) -> None:
+        """Say on /diagnostics (and in the log) what the start-up waits for (WARN), or, with
+        ``None``, that the wait is over (OK) if it was reported; only when that changes."""
+        if what == self.waiting_report:
+            return
+        level = DiagnosticStatus.OK if what is None else DiagnosticStatus.WARN
+        message = "stepping" if what is None else f"waiting: {what}"
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: start-up",
+                                  message=message, hardware_id="uw_manipulator")
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+        if what is not None:
+            self.get_logger().warning(message)
+        self.waiting_report = what
 
     def missing_description(self) -> str:
         parts = []
@@ -273,6 +302,12 @@ class PlantNode(SchemaNode):
         matched, needed = self.clock_reaches()
         if matched < needed:
             parts.append(f"{self.clock_pub.topic_name} reaches {matched} of {needed} subscribers")
+        if not self.started:
+            for pub, at_least in ((self.state_pub, 0), (self.breakdown_pub, self.recorders),
+                                  (self.marker_pub, self.recorders)):
+                matched, shown = self.subscribers_reached(pub, at_least)
+                if matched < shown:
+                    parts.append(f"{pub.topic_name} reaches {matched} of {shown} subscribers")
         for name, st in sorted(self.reports.items()):
             if st.level != DiagnosticStatus.OK:
                 parts.append(f"{name.split(':')[0]} reports: {st.message}")
@@ -284,6 +319,8 @@ class PlantNode(SchemaNode):
         self.t_start_wall = time.monotonic()
         self.destroy_timer(self.watchdog)
         self.watchdog = self.wall_timer(WATCH_S, self.on_watchdog)
+        if self.waiting_report is not None:
+            self.report_waiting(None)
         self.get_logger().info("graph complete, stepping")
         if self.lockstep:
             self.publish_state()
