@@ -1,6 +1,7 @@
 """Bad messages on the wire and runtime parameter changes, against real node processes."""
 
 import math
+import re
 import signal
 import time
 
@@ -154,7 +155,7 @@ def test_a_plant_started_by_hand_waits_for_its_controllers_state_reader(graph, r
         return any(r.name == "plant: start-up" and r.level == level and text in r.message
                    for r in reports)
     assert spin_until(ex, lambda: said(DiagnosticStatus.WARN, deaf), 60), plant.text()
-    assert deaf in plant.text()                     # the same in its log, for a terminal
+    assert plant.wait_for(re.escape(deaf), 10), plant.text()    # its log says it too
     echo.drain()
     assert echo.received["/joint_states"] == []
 
@@ -227,9 +228,9 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
     from uw_manipulator.nodes._common import DATA_QOS
 
     node, ex = ros
-    # The plant steps only once our node is matched (one more /joint_states subscriber): on
-    # a loaded machine a 1 s run once ended before our client had seen the service at all.
-    node.create_subscription(JointState, "/joint_states", lambda m: None, DATA_QOS)
+    # The plant steps only once our node is matched (one more /joint_states subscriber), and we
+    # subscribe only once our client sees the plant's service: on a loaded machine a 1 s run
+    # once ended before the client had seen it at all (twice: the subscriber alone did not do).
     wait = graphspec.write_overlay(graph.tmp / "wait.yaml",
                                    {"plant": {"startup_subscribers": 2}})
     run = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
@@ -240,6 +241,8 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
     from graphutil import Proc
     graph.procs.append(Proc(run, graph.tmp / "unused.log"))
     cli = node.create_client(GetParameters, "/plant/get_parameters")
+    assert spin_until(ex, cli.service_is_ready, 60)
+    node.create_subscription(JointState, "/joint_states", lambda m: None, DATA_QOS)
     replies = silent = 0
     while run.poll() is None:
         if not cli.service_is_ready():

@@ -277,11 +277,11 @@ class PlantNode(SchemaNode):
         message = "stepping" if what is None else f"waiting: {what}"
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: start-up",
                                   message=message, hardware_id="uw_manipulator")
+        if what is not None:
+            self.get_logger().warning(message)
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
-        if what is not None:
-            self.get_logger().warning(message)
         self.waiting_report = what
 
     def missing_description(self) -> str:
