@@ -74,7 +74,13 @@ def use_fastdds_profile() -> None:
             pass                # a read-only /tmp: Fast DDS's defaults then
 
 
+#: Set once a stop signal arrived during the start-up imports.
+_stopping = False
+
+
 def _stop(signum, frame):
+    global _stopping
+    _stopping = True
     raise SystemExit(0)
 
 
@@ -119,6 +125,12 @@ def run(exe: str, argv: list[str]) -> int:
         code = module.main(args=[exe, *argv])
     except SystemExit as exc:          # a stop signal during the imports (_stop)
         code = exit_code(exc)
+    except Exception:
+        if not _stopping:
+            raise
+        # The stop's SystemExit, turned into another error by the import it landed in (numpy's
+        # C-extension import reports any failure of PyCapsule_Import as an ImportError).
+        code = 0
     end_process(code)
 
 

@@ -1,0 +1,50 @@
+"""uw_manipulator.nodes._boot: a stop signal during a node's start-up imports is exit 0."""
+
+import signal
+
+import pytest
+
+from uw_manipulator.nodes import _boot
+
+
+@pytest.fixture
+def boot(monkeypatch):
+    """``_boot.run`` with its exit (os._exit) and signal handlers kept inside the test."""
+    codes = []
+    monkeypatch.setattr(_boot, "end_process", codes.append)
+    monkeypatch.setattr(_boot, "use_fastdds_profile", lambda: None)
+    monkeypatch.setattr(_boot, "_stopping", False, raising=False)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield codes
+    for s, h in handlers.items():
+        signal.signal(s, h)
+
+
+def _importing(monkeypatch, convert):
+    """An import of the node module that a SIGTERM interrupts (``convert``: as numpy's C
+    extensions do, the SystemExit comes out as an ImportError)."""
+    def import_module(name):
+        try:
+            signal.raise_signal(signal.SIGTERM)
+        except SystemExit as exc:
+            if convert:
+                raise ImportError('PyCapsule_Import could not import module "datetime"') \
+                    from exc
+            raise
+    monkeypatch.setattr(_boot.importlib, "import_module", import_module)
+
+
+@pytest.mark.parametrize("convert", [False, True])
+def test_a_stop_during_the_imports_is_exit_0(boot, monkeypatch, convert):
+    _importing(monkeypatch, convert)
+    _boot.run("plant", [])
+    assert boot == [0]
+
+
+def test_an_import_error_without_a_stop_is_raised(boot, monkeypatch):
+    def import_module(name):
+        raise ImportError("a broken install")
+    monkeypatch.setattr(_boot.importlib, "import_module", import_module)
+    with pytest.raises(ImportError, match="a broken install"):
+        _boot.run("plant", [])
+    assert boot == []
