@@ -11,6 +11,7 @@ import time
 import traceback
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import Clock, ClockType
@@ -289,6 +290,17 @@ class SchemaNode(Node):
         if ts.ros_time_is_active:
             self._sim_tick.clock = stamp
             ts.clock_callback(self._sim_tick)
+
+    def report_status(self, pub, aspect: str, level, message: str) -> None:
+        """Publish one DiagnosticStatus ``<node>: <aspect>`` on ``pub`` (/diagnostics), logged
+        as a warning unless OK, before it goes out (who sees the status finds the line)."""
+        if level != DiagnosticStatus.OK:
+            self.get_logger().warning(message)
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: {aspect}",
+                                  message=message, hardware_id="uw_manipulator")
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        pub.publish(arr)
 
     def wait_for_predecessors(self, timeout: float, serve=None, give_up=None) -> None:
         """Wait (at most ``timeout`` wall s) until the nodes of our namespace that leave a graph

@@ -147,13 +147,7 @@ class ControllerNode(SchemaNode):
 
     def report(self, level, message: str):
         self.reported = level != DiagnosticStatus.OK
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: pairing",
-                                  message=message, hardware_id="uw_manipulator")
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(arr)
-        if self.reported:
-            self.get_logger().warning(message)
+        self.report_status(self.diag_pub, "pairing", level, message)
 
     def offer(self, store: OrderedDict, t_ns: int, item):
         if t_ns <= self.last_ns and store is self.states:

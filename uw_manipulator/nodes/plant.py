@@ -273,15 +273,11 @@ class PlantNode(SchemaNode):
         ``None``, that the wait is over (OK) if it was reported; only when that changes."""
         if what == self.waiting_report:
             return
-        level = DiagnosticStatus.OK if what is None else DiagnosticStatus.WARN
-        message = "stepping" if what is None else f"waiting: {what}"
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: start-up",
-                                  message=message, hardware_id="uw_manipulator")
-        if what is not None:
-            self.get_logger().warning(message)
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(arr)
+        if what is None:
+            self.report_status(self.diag_pub, "start-up", DiagnosticStatus.OK, "stepping")
+        else:
+            self.report_status(self.diag_pub, "start-up", DiagnosticStatus.WARN,
+                               f"waiting: {what}")
         self.waiting_report = what
 
     def missing_description(self) -> str:
