@@ -126,8 +126,21 @@ def test_a_node_lowers_its_priority_by_nice_once_up(graph, tmp_path, exe):
     args = ["-p", "nice:=7"] + (["-p", f"bag:={tmp_path / 'bag'}"] if exe == "recorder" else [])
     p = graph.node(exe, *args)
     base = os.getpriority(os.PRIO_PROCESS, 0)
+    def threads():
+        """Niceness of each thread (Linux: per thread; Fast DDS's as well as the main one)."""
+        task = f"/proc/{p.popen.pid}/task"
+        out = {}
+        for t in os.listdir(task):
+            try:
+                out[t] = os.getpriority(os.PRIO_PROCESS, int(t))
+            except ProcessLookupError:
+                pass                      # ended meanwhile
+        return out
+
     assert wait_until(lambda: p.popen.poll() is None and p.popen.pid is not None
                       and os.getpriority(os.PRIO_PROCESS, p.popen.pid) == base + 7, 60), p.text()
+    seen = threads()
+    assert len(seen) > 3 and set(seen.values()) == {base + 7}, (seen, p.text())
     assert p.popen.poll() is None
 
 

@@ -412,13 +412,30 @@ class HeldUntilMatched:
 
 
 def lower_priority(nice: int) -> None:
-    """Add ``nice`` to this process's niceness (after start-up: the imports and the
-    participant, on which a graph's first step waits, run at full priority)."""
-    if nice > 0:
-        try:
+    """Add ``nice`` to the niceness of every thread of this process (after start-up: the
+    imports and the participant, on which a graph's first step waits, run at full priority).
+
+    On Linux a niceness belongs to a thread, and ``os.nice`` changes only the caller's: Fast
+    DDS's receive and event threads, started with the participant, would stay at full
+    priority (a recorder's receive thread is a quarter of its CPU).  Threads started later
+    inherit the niceness of the thread that starts them."""
+    if nice <= 0:
+        return
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:               # no /proc: the process's niceness, as POSIX has it
+        tids = []
+    try:
+        if not tids:
             os.nice(nice)
-        except OSError:           # not allowed here: the node runs as it is
-            pass
+        for tid in tids:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid,
+                               min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+            except ProcessLookupError:
+                pass              # a thread that ended meanwhile
+    except OSError:               # not allowed here: the node runs as it is
+        pass
 
 
 def run_node(factory, args=None, name: str | None = None) -> int:
