@@ -17,6 +17,9 @@ from mcap.writer import CompressionType, Writer
 from uw_manipulator.bag import BagError
 from uw_manipulator.bag.schema import message_definition, qos_yaml
 
+#: metadata.yaml's emitter: libyaml's where PyYAML was built with it.
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                "none": CompressionType.NONE}
 #: An MCAP Message record's opcode, length, channel id, sequence, log time and publish time.
@@ -300,5 +303,9 @@ def write_metadata(path: Path, files: list[str], topics, start: int, duration: i
         "ros_distro": "jazzy",
     }
     tmp = Path(path) / "metadata.yaml.tmp"
-    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+    # libyaml's emitter where PyYAML has it: a recorder rewrites this file at every flush, and
+    # the pure-Python one costs about 2 % of its CPU (same document, long strings folded
+    # differently).
+    tmp.write_text(yaml.dump({"rosbag2_bagfile_information": info}, Dumper=_DUMPER,
+                             sort_keys=False))
     os.replace(tmp, Path(path) / "metadata.yaml")
