@@ -212,9 +212,10 @@ _READY_SUBSCRIBERS = Param(
 
 
 def _nice(default: int) -> Param:
-    return Param("nice", default, "niceness added to the node's process once it is up (Linux; "
-                 "a lower CPU priority): a node off a lockstep step's critical path then leaves "
-                 "the CPU to plant and controller when all wake at once", "", 0, 19)
+    return Param("nice", default, "niceness added to every thread of the node's process once "
+                 "it is up (Linux; a lower CPU priority): a node off a lockstep step's critical "
+                 "path then leaves the CPU to plant and controller when all wake at once", "",
+                 0, 19)
 
 
 TRAJECTORY = [
