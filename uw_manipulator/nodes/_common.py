@@ -103,6 +103,13 @@ def publisher_node(info) -> str:
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
+def name_unknown(node: str) -> bool:
+    """Whether ``node`` (from :func:`publisher_node`) is rmw's placeholder
+    (``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``): discovery announces endpoints before
+    their participant's node names."""
+    return "_UNKNOWN_" in node
+
+
 class SchemaNode(Node):
     """A node whose parameters come from :data:`uw_manipulator.schema.SCHEMAS`.
 

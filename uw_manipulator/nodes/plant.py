@@ -26,7 +26,8 @@ from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOIN
                                           LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
                                           SOLE_SOURCE_GRACE_S,
                                           STATE_TOPIC, NodeFinished,
-                                          SchemaNode, StartupError, publisher_node,
+                                          SchemaNode, StartupError, name_unknown,
+                                          publisher_node,
                                           run_node)
 from uw_manipulator.simtime import set_stamp, steps_for
 from uw_manipulator.simulator import PlantStepper
@@ -178,7 +179,7 @@ class PlantNode(SchemaNode):
             readers = {publisher_node(i) for i in self.get_subscriptions_info_by_topic(ours)}
             for info in self.get_publishers_info_by_topic(their):
                 node = publisher_node(info)
-                if "_UNKNOWN_" in node or node not in readers:
+                if name_unknown(node) or node not in readers:
                     out.append(f"{node} publishes {their} but does not subscribe {ours}")
         return out
 
@@ -240,7 +241,7 @@ class PlantNode(SchemaNode):
         if self.started and not newcomer and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
             return
         topic, node = others[0]
-        if "_UNKNOWN_" in node:
+        if name_unknown(node):
             # Endpoints are announced before their participant's node names: wait a little
             # for the name, to say whose graph this is.
             if now - self.intruder_since < NAME_DISCOVERY_S:

@@ -37,7 +37,7 @@ from uw_manipulator.bag.loss import SequenceTracker
 from uw_manipulator.bag.schema import qos_yaml
 from uw_manipulator.bag.writer import BagWriter
 from uw_manipulator.nodes._common import (LATCHED_QOS, NodeFinished, SchemaNode, StartupError,
-                                          publisher_node, run_node)
+                                          name_unknown, publisher_node, run_node)
 from uw_manipulator.nodes._spin import take_all
 from uw_manipulator.simtime import set_stamp
 
@@ -143,7 +143,7 @@ class RecorderNode(SchemaNode):
                     now = sorted(publisher_node(i) for i in infos)
                     if len(now) > len(known.sources) or (
                             len(now) == len(known.sources)
-                            and any("_UNKNOWN_" in n for n in known.sources)):
+                            and any(map(name_unknown, known.sources))):
                         known.sources = now
                 continue
             if not infos:
