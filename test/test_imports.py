@@ -30,6 +30,8 @@ def loaded_after(code: str) -> list[str]:
     "from uw_manipulator import schema; schema.node_params(schema.load_yaml([]), 'plant')",
     # A command a warm server runs: the client side only (the server has the rest loaded).
     "import uw_manipulator.serverlink, uw_manipulator.nodes._server",
+    # The nodes' reading of serialized messages is pure core.
+    "import uw_manipulator.serialized, uw_manipulator.bag.logtime",
 ])
 def test_launcher_and_argument_parsing_load_no_heavy_module(code):
     assert loaded_after(code) == []

@@ -25,6 +25,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from uw_manipulator.bag import BagError
 from uw_manipulator.names import JOINT_NAMES
+from uw_manipulator.serialized import skip_multiarray_layout
 
 #: Distinct layouts per topic decoded in bulk; messages past them are walked one by one (each
 #: new layout costs a pass over the remaining messages).
@@ -167,11 +168,7 @@ def joint_state_layout(data: bytes) -> Layout:
 def multiarray_layout(data: bytes) -> Layout:
     """Layout of a serialized std_msgs/Float64MultiArray."""
     w = _Walk(data)
-    for _ in range(w.count()):                        # layout.dim: label, size, stride
-        w.string()
-        w.count()
-        w.count()
-    w.count()                                         # layout.data_offset
+    skip_multiarray_layout(w)                          # its sizes are fixed bytes
     return w.layout(data=w.float64s("data"))
 
 

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import struct
 from collections import deque
+
+from uw_manipulator.serialized import MalformedMessage, stamp_ns
 
 
 def cdr_stamp_ns(data: bytes) -> int | None:
-    """The ``header.stamp`` (ns) of a serialized message whose first field is a
-    std_msgs/Header (also the ``clock`` of a rosgraph_msgs/Clock), read without decoding it."""
-    if len(data) < 12 or data[0] != 0:
+    """:func:`uw_manipulator.serialized.stamp_ns`, or None where the bytes hold no stamp."""
+    try:
+        return stamp_ns(data)
+    except MalformedMessage:
         return None
-    sec, nsec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 class LogClock:

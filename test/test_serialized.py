@@ -1,0 +1,131 @@
+"""uw_manipulator.serialized reads what rclpy's serializer writes, exactly."""
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Duration, Time
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from uw_manipulator import serialized
+from uw_manipulator.serialized import MalformedMessage
+
+floats = st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=5)
+texts = st.text(max_size=12).filter(lambda s: "\x00" not in s)
+stamps = st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 999_999_999))
+
+
+def same(a, b):
+    """Float sequences equal bit for bit (NaN included)."""
+    np.testing.assert_array_equal(np.asarray(a, float).view(np.uint64),
+                                  np.asarray(b, float).view(np.uint64))
+
+
+@settings(max_examples=200, deadline=None)
+@given(stamp=stamps, frame=texts, names=st.lists(texts, max_size=4), pos=floats, vel=floats,
+       eff=floats)
+def test_joint_state_equals_the_message(stamp, frame, names, pos, vel, eff):
+    msg = JointState(name=names, position=pos, velocity=vel, effort=eff)
+    msg.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
+    msg.header.frame_id = frame
+    got = serialized.joint_state(serialize_message(msg))
+    assert got.stamp_ns == stamp[0] * 1_000_000_000 + stamp[1]
+    assert got.frame_id == frame and got.names == tuple(names)
+    for a, b in ((got.position, pos), (got.velocity, vel), (got.effort, eff)):
+        same(a, b)
+
+
+@settings(max_examples=200, deadline=None)
+@given(stamp=stamps, names=st.lists(texts, max_size=3),
+       points=st.lists(st.tuples(floats, floats, floats, floats, stamps), max_size=3))
+def test_joint_trajectory_equals_the_message(stamp, names, points):
+    msg = JointTrajectory(joint_names=names)
+    msg.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
+    msg.points = [JointTrajectoryPoint(positions=p, velocities=v, accelerations=a, effort=e,
+                                       time_from_start=Duration(sec=t[0], nanosec=t[1]))
+                  for p, v, a, e, t in points]
+    got = serialized.joint_trajectory(serialize_message(msg))
+    assert got.stamp_ns == stamp[0] * 1_000_000_000 + stamp[1]
+    assert got.joint_names == tuple(names) and len(got.points) == len(points)
+    for g, (p, v, a, e, t) in zip(got.points, points):
+        for x, y in zip(g[:4], (p, v, a, e)):
+            same(x, y)
+        assert g.time_from_start_ns == t[0] * 1_000_000_000 + t[1]
+
+
+@settings(max_examples=200, deadline=None)
+@given(dims=st.lists(st.tuples(texts, st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)),
+                     max_size=3),
+       offset=st.integers(0, 2**32 - 1), data=floats)
+def test_float64_multiarray_equals_the_message(dims, offset, data):
+    msg = Float64MultiArray(data=data)
+    msg.layout.dim = [MultiArrayDimension(label=lb, size=sz, stride=sd) for lb, sz, sd in dims]
+    msg.layout.data_offset = offset
+    same(serialized.float64_multiarray(serialize_message(msg)), data)
+
+
+@given(stamp=stamps)
+def test_stamp_of_a_clock_equals_the_message(stamp):
+    data = serialize_message(Clock(clock=Time(sec=stamp[0], nanosec=stamp[1])))
+    assert serialized.stamp_ns(data) == stamp[0] * 1_000_000_000 + stamp[1]
+
+
+def test_big_endian_is_read_too():
+    """Another vendor's big-endian CDR: same fields, the other byte order."""
+    # JointState: stamp 5 s + 7 ns, frame "", names ["a"], position [1.5], no velocity/effort.
+    body = struct.pack(">iI", 5, 7) + struct.pack(">I", 1) + b"\x00"
+    body += b"\x00" * 3 + struct.pack(">I", 1) + struct.pack(">I", 2) + b"a\x00"
+    body += b"\x00" * 2 + struct.pack(">I", 1) + struct.pack(">d", 1.5)
+    body += struct.pack(">I", 0) + struct.pack(">I", 0)
+    got = serialized.joint_state(b"\x00\x00\x00\x00" + body)
+    assert got == (5_000_000_007, "", ("a",), (1.5,), (), ())
+    data = b"\x00\x00\x00\x00" + struct.pack(">II", 0, 0) + struct.pack(">I", 2) + \
+        b"\x00" * 4 + struct.pack(">2d", -2.0, math.pi)
+    assert serialized.float64_multiarray(data) == (-2.0, math.pi)
+
+
+def paper_messages():
+    js = JointState(name=["joint1", "joint2"], position=[0.1, 0.2], velocity=[0.3, 0.4],
+                    effort=[1.0, 2.0])
+    jt = JointTrajectory(joint_names=["joint1", "joint2"], points=[JointTrajectoryPoint(
+        positions=[1.0, 2.0], velocities=[3.0, 4.0], accelerations=[5.0, 6.0])])
+    fa = Float64MultiArray(data=[1.0, -1.0])
+    return [(serialized.joint_state, js), (serialized.joint_trajectory, jt),
+            (serialized.float64_multiarray, fa), (serialized.stamp_ns, Clock())]
+
+
+@pytest.mark.parametrize("read,msg", paper_messages())
+def test_every_truncation_is_refused(read, msg):
+    """A message cut inside its fields raises MalformedMessage, never reads past its end.
+    (rclpy's serializer may append up to 7 bytes of padding; cutting those loses nothing.)"""
+    data = serialize_message(msg)
+    whole = read(data)
+    cut = 0
+    for n in range(len(data)):
+        try:
+            assert read(data[:n]) == whole
+        except MalformedMessage:
+            cut = n + 1
+    assert len(data) - 8 < cut <= len(data)
+    for n in range(cut):
+        with pytest.raises(MalformedMessage):
+            read(data[:n])
+
+
+def test_not_cdr_and_bad_text_are_refused():
+    for read in (serialized.stamp_ns, serialized.joint_state):
+        with pytest.raises(MalformedMessage):
+            read(b"\x01\x00\x00\x00" + bytes(8))
+    with pytest.raises(MalformedMessage, match="not plain CDR"):
+        serialized.float64_multiarray(b"\x00\x02\x00\x00" + bytes(8))
+    data = bytearray(serialize_message(JointState(name=["joint1"])))
+    data[data.index(b"joint1")] = 0xFF          # not UTF-8
+    with pytest.raises(MalformedMessage, match="string"):
+        serialized.joint_state(bytes(data))

@@ -1,0 +1,153 @@
+"""Serialized messages read one at a time, without rclpy or message objects.
+
+A lockstep step hands a few small messages from node to node, and rclpy turns each one it
+delivers into a Python message object (20-50 µs a message here, several times that on a VM
+whose CPU has just woken up).  The nodes therefore take the messages of the critical path
+serialized (``raw=True``) and read the few numbers they need here: a state, a reference, a
+command, a tick.  (:mod:`uw_manipulator.bag.cdr` reads whole topics of a bag at once; this
+module reads one message.)
+
+Encoding: plain CDR (XCDR1) as ROS 2 writes it: a 4-byte encapsulation header (``00 00``
+big-endian, ``00 01`` little-endian, two option bytes), then the fields in order, each aligned
+to its size counted from the end of the header; a string is a uint32 length (with its NUL) and
+the bytes; a sequence a uint32 count and the elements.  A message that does not parse raises
+:class:`MalformedMessage`.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple
+
+_HEADER = 4
+_U32 = {"<": struct.Struct("<I").unpack_from, ">": struct.Struct(">I").unpack_from}
+_TIME = {"<": struct.Struct("<iI").unpack_from, ">": struct.Struct(">iI").unpack_from}
+
+
+class MalformedMessage(ValueError):
+    """Bytes that are not a serialized message of the expected type."""
+
+
+class _Cursor:
+    """Reads the fields of one serialized message in order."""
+
+    __slots__ = ("data", "pos", "end")
+
+    def __init__(self, data: bytes):
+        if len(data) < _HEADER or data[0] != 0 or data[1] > 1:
+            raise MalformedMessage(f"not plain CDR (encapsulation {bytes(data[:4]).hex()})")
+        self.data = data
+        self.pos = _HEADER
+        self.end = "<" if data[1] else ">"
+
+    def _at(self, size: int, align: int) -> int:
+        start = self.pos + (-(self.pos - _HEADER) % align)
+        self.pos = start + size
+        if self.pos > len(self.data):
+            raise MalformedMessage(f"message of {len(self.data)} bytes ends inside a field "
+                                   f"at offset {start}")
+        return start
+
+    def count(self) -> int:
+        """A uint32 (a sequence's or string's length)."""
+        return _U32[self.end](self.data, self._at(4, 4))[0]
+
+    def time_ns(self) -> int:
+        """A builtin_interfaces/Time or Duration (int32 s, uint32 ns), in integer ns."""
+        sec, nsec = _TIME[self.end](self.data, self._at(8, 4))
+        return sec * 1_000_000_000 + nsec
+
+    def string(self) -> str:
+        n = self.count()
+        start = self._at(n, 1)
+        try:
+            return bytes(self.data[start:start + max(n - 1, 0)]).decode()
+        except UnicodeDecodeError as exc:
+            raise MalformedMessage(f"string at offset {start}: {exc}") from None
+
+    def strings(self) -> tuple[str, ...]:
+        return tuple(self.string() for _ in range(self.count()))
+
+    def float64s(self) -> tuple[float, ...]:
+        n = self.count()
+        if n == 0:
+            return ()           # an empty sequence has no alignment padding
+        return struct.unpack_from(f"{self.end}{n}d", self.data, self._at(8 * n, 8))
+
+
+class JointStateData(NamedTuple):
+    """A sensor_msgs/JointState: ``stamp_ns`` (header stamp, ns), joint names, positions
+    (rad), velocities (rad/s) and efforts (N·m)."""
+
+    stamp_ns: int
+    frame_id: str
+    names: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class TrajectoryPointData(NamedTuple):
+    """A trajectory_msgs/JointTrajectoryPoint; ``time_from_start_ns`` in ns."""
+
+    positions: tuple[float, ...]
+    velocities: tuple[float, ...]
+    accelerations: tuple[float, ...]
+    effort: tuple[float, ...]
+    time_from_start_ns: int
+
+
+class JointTrajectoryData(NamedTuple):
+    """A trajectory_msgs/JointTrajectory: header stamp (ns), joint names and points."""
+
+    stamp_ns: int
+    frame_id: str
+    joint_names: tuple[str, ...]
+    points: tuple[TrajectoryPointData, ...]
+
+
+def joint_state(data: bytes) -> JointStateData:
+    """Read a serialized sensor_msgs/JointState."""
+    c = _Cursor(data)
+    stamp = c.time_ns()
+    return JointStateData(stamp, c.string(), c.strings(), c.float64s(), c.float64s(),
+                          c.float64s())
+
+
+def joint_trajectory(data: bytes) -> JointTrajectoryData:
+    """Read a serialized trajectory_msgs/JointTrajectory."""
+    c = _Cursor(data)
+    stamp = c.time_ns()
+    frame_id = c.string()
+    names = c.strings()
+    points = tuple(TrajectoryPointData(c.float64s(), c.float64s(), c.float64s(), c.float64s(),
+                                       c.time_ns())
+                   for _ in range(c.count()))
+    return JointTrajectoryData(stamp, frame_id, names, points)
+
+
+def skip_multiarray_layout(cursor) -> None:
+    """Move ``cursor`` (anything with ``count()`` and ``string()``, also
+    :mod:`uw_manipulator.bag.cdr`'s) past a std_msgs/MultiArrayLayout."""
+    for _ in range(cursor.count()):     # dim: label, size, stride
+        cursor.string()
+        cursor.count()
+        cursor.count()
+    cursor.count()                      # data_offset
+
+
+def float64_multiarray(data: bytes) -> tuple[float, ...]:
+    """The ``data`` of a serialized std_msgs/Float64MultiArray (its layout is skipped)."""
+    c = _Cursor(data)
+    skip_multiarray_layout(c)
+    return c.float64s()
+
+
+def stamp_ns(data: bytes) -> int:
+    """The ``header.stamp`` (ns) of a serialized message whose first field is a
+    std_msgs/Header, or the ``clock`` of a rosgraph_msgs/Clock (a recorder reads it from every
+    message: no cursor)."""
+    if len(data) < _HEADER + 8 or data[0] != 0 or data[1] > 1:
+        raise MalformedMessage(f"no stamp in {len(data)} bytes starting {bytes(data[:4]).hex()}")
+    sec, nsec = _TIME["<" if data[1] else ">"](data, _HEADER)
+    return sec * 1_000_000_000 + nsec
