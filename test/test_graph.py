@@ -390,6 +390,7 @@ def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
     TimeSource subscription, so each tick is delivered once, to the trajectory."""
     import rclpy
     from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
     from graphutil import next_domain
@@ -403,14 +404,15 @@ def test_node_clocks_follow_sim_time_without_a_timesource_subscription():
         nodes = (traj, plant, ctrl)
         clock_subs = [s for n in nodes for s in n.subscriptions if s.topic_name == "/clock"]
         assert [s.callback for s in clock_subs] == [traj.on_clock]
-        traj.on_clock(Clock(clock=Time(sec=3, nanosec=250)))
+        # The nodes take these topics serialized (raw=True).
+        traj.on_clock(serialize_message(Clock(clock=Time(sec=3, nanosec=250))))
         assert traj.get_clock().now().nanoseconds == 3_000_000_250
         plant.stepper.step(np.zeros(2))
         plant.publish_state()
         assert plant.get_clock().now().nanoseconds == plant.stepper.t_ns == 1_000_000
         state = JointState(name=["joint1", "joint2"], position=[0.0, 0.0], velocity=[0.0, 0.0])
         state.header.stamp = Time(sec=7, nanosec=5)
-        ctrl.on_state(state)
+        ctrl.on_state(serialize_message(state))
         assert ctrl.get_clock().now().nanoseconds == 7_000_000_005
         for n in nodes:
             n.destroy_node()

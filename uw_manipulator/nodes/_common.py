@@ -26,6 +26,7 @@ from std_msgs.msg import Bool
 from uw_manipulator import names
 from uw_manipulator import schema as config
 from uw_manipulator.nodes import _ddslock, _spin
+from uw_manipulator.simtime import set_stamp
 
 # The names are spelled in uw_manipulator.names; these are the nodes' short forms.
 JOINT_NAMES = names.JOINT_NAMES
@@ -153,6 +154,7 @@ class SchemaNode(Node):
         self._steady = Clock(clock_type=STEADY)
         self._throttle: dict[str, float] = {}
         self._sim_tick = ClockMsg()         # reused by set_sim_time
+        self._stamp = ClockMsg().clock      # reused by set_sim_time_ns
         #: Set when the node ends with the rest of its graph (the run is over): it then leaves
         #: after the nodes before it (wait_for_predecessors).
         self.leaving_with_graph = False
@@ -297,6 +299,12 @@ class SchemaNode(Node):
         if ts.ros_time_is_active:
             self._sim_tick.clock = stamp
             ts.clock_callback(self._sim_tick)
+
+    def set_sim_time_ns(self, t_ns: int) -> None:
+        """:meth:`set_sim_time` for a time in integer ns."""
+        if self._time_source.ros_time_is_active:
+            set_stamp(self._stamp, t_ns)
+            self.set_sim_time(self._stamp)
 
     def report_status(self, pub, aspect: str, level, message: str) -> None:
         """Publish one DiagnosticStatus ``<node>: <aspect>`` on ``pub`` (/diagnostics), logged

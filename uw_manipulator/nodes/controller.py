@@ -16,12 +16,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from uw_manipulator import config, names
+from uw_manipulator import config, names, serialized
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
                                           STATE_TOPIC, HeldUntilMatched, NodeFinished,
                                           SchemaNode, StartupError, run_node)
-from uw_manipulator.simtime import ns_to_s, stamp_ns
+from uw_manipulator.serialized import MalformedMessage
+from uw_manipulator.simtime import ns_to_s
 
 #: Unpaired states or references kept while waiting for their partner.
 MAX_PENDING = 1000
@@ -55,9 +56,12 @@ class ControllerNode(SchemaNode):
         # A state can come before our writer knows the plant (a graph started by hand).
         self.cmd_out = HeldUntilMatched(self, self.cmd_pub)
         self.int_pub = self.create_publisher(Float64MultiArray, names.INTERNALS, DATA_QOS)
-        subs = [self.create_subscription(JointState, STATE_TOPIC, self.on_state, DATA_QOS),
+        # Taken serialized: the few numbers read from the bytes (uw_manipulator.serialized)
+        # cost a fraction of rclpy's message objects, on the lockstep critical path.
+        subs = [self.create_subscription(JointState, STATE_TOPIC, self.on_state, DATA_QOS,
+                                         raw=True),
                 self.create_subscription(JointTrajectory, REF_TOPIC, self.on_reference,
-                                         DATA_QOS)]
+                                         DATA_QOS, raw=True)]
         self.refs_topic = subs[1].topic_name
         n_out = self.values["ready_subscribers"]   # plant (+ recorder); ~/internals: 1 fewer
         self.signal_ready_when_connected(subs, f"{subs[0].topic_name} and {subs[1].topic_name}",
@@ -91,21 +95,27 @@ class ControllerNode(SchemaNode):
         self.rejected += 1
         self.warn_throttled(what, f"rejected {what}: {why} ({self.rejected} rejected so far)")
 
-    def on_state(self, msg: JointState):
-        if list(msg.name) != list(JOINT_NAMES):
-            got = list(msg.name)
-            if sorted(got) != sorted(JOINT_NAMES):
-                return self.reject("joint state", f"names {got}, need {list(JOINT_NAMES)}")
-        if not (_finite(msg.position, len(msg.name)) and _finite(msg.velocity, len(msg.name))):
+    def on_state(self, data: bytes):
+        try:
+            msg = serialized.joint_state(data)
+        except MalformedMessage as exc:
+            return self.reject("joint state", str(exc))
+        names = msg.names
+        if names != JOINT_NAMES and sorted(names) != sorted(JOINT_NAMES):
+            return self.reject("joint state", f"names {list(names)}, need {list(JOINT_NAMES)}")
+        if not (_finite(msg.position, len(names)) and _finite(msg.velocity, len(names))):
             return self.reject("joint state", f"{len(msg.position)} positions and "
                                               f"{len(msg.velocity)} velocities, need 2 finite each")
-        t_ns = stamp_ns(msg.header.stamp)
+        t_ns = msg.stamp_ns
         if t_ns < self.last_ns:
             self.new_run(t_ns)
-        self.set_sim_time(msg.header.stamp)
-        idx = [list(msg.name).index(n) for n in JOINT_NAMES]
-        q = np.array([msg.position[i] for i in idx])
-        dq = np.array([msg.velocity[i] for i in idx])
+        self.set_sim_time_ns(t_ns)
+        if names == JOINT_NAMES:
+            q, dq = np.array(msg.position), np.array(msg.velocity)
+        else:
+            idx = [names.index(n) for n in JOINT_NAMES]
+            q = np.array([msg.position[i] for i in idx])
+            dq = np.array([msg.velocity[i] for i in idx])
         self.offer(self.states, t_ns, (q, dq))
 
     def new_run(self, t_ns: int):
@@ -120,16 +130,20 @@ class ControllerNode(SchemaNode):
             del self.refs[k]
         self.last_ns = -1
 
-    def on_reference(self, msg: JointTrajectory):
-        if list(msg.joint_names) != list(JOINT_NAMES) or len(msg.points) != 1:
+    def on_reference(self, data: bytes):
+        try:
+            msg = serialized.joint_trajectory(data)
+        except MalformedMessage as exc:
+            return self.reject("reference", str(exc))
+        if msg.joint_names != JOINT_NAMES or len(msg.points) != 1:
             return self.reject("reference", f"joints {list(msg.joint_names)} with "
                                             f"{len(msg.points)} points, need {list(JOINT_NAMES)}"
                                             " and one point")
         pt = msg.points[0]
-        acc = pt.accelerations if len(pt.accelerations) else [0.0, 0.0]
+        acc = pt.accelerations or (0.0, 0.0)
         if not (_finite(pt.positions, 2) and _finite(pt.velocities, 2) and _finite(acc, 2)):
             return self.reject("reference", "need 2 finite positions, velocities, accelerations")
-        self.offer(self.refs, stamp_ns(msg.header.stamp),
+        self.offer(self.refs, msg.stamp_ns,
                    (np.array(pt.positions), np.array(pt.velocities), np.array(acc)))
 
     def check_pairing(self):

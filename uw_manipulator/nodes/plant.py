@@ -20,8 +20,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
-from uw_manipulator import config, names
+from uw_manipulator import config, names, serialized
 from uw_manipulator.bag.logtime import cdr_stamp_ns
+from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
                                           LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
                                           SOLE_SOURCE_GRACE_S,
@@ -102,8 +103,10 @@ class PlantNode(SchemaNode):
         # The plant does not subscribe to references; it only looks whether a trajectory is
         # there, on the name a node of its namespace would use.
         self.ref_topic = self.resolve_topic_name(REF_TOPIC)
+        # Commands taken serialized: two numbers read from the bytes (uw_manipulator.serialized)
+        # instead of a message object, on the lockstep critical path.
         self.cmd_sub = self.create_subscription(Float64MultiArray, CMD_TOPIC, self.on_command,
-                                                DATA_QOS)
+                                                DATA_QOS, raw=True)
         self.pending_ready = {t for t in v["wait_for"] if t}
         # A recorder we wait for subscribes to every output of ours; its ready flag proves
         # only its readers' side of each match, and the graph view may not show it yet, so
@@ -378,16 +381,20 @@ class PlantNode(SchemaNode):
         raise NodeFinished(0, self.summary())
 
 
-    def check_command(self, msg) -> np.ndarray | None:
-        data = msg.data
+    def check_command(self, raw: bytes) -> np.ndarray | None:
         limit = self.values["max_command"]
         reason = None
-        if len(data) != 2:
-            reason = f"{len(data)} values (need 2)"
-        elif not all(math.isfinite(v) for v in data):
-            reason = f"non-finite values {list(data)}"
-        elif max(abs(data[0]), abs(data[1])) > limit:
-            reason = f"|tau| above max_command={limit:g} N·m: {list(data)}"
+        try:
+            data = serialized.float64_multiarray(raw)
+        except MalformedMessage as exc:
+            data, reason = (), str(exc)
+        if reason is None:
+            if len(data) != 2:
+                reason = f"{len(data)} values (need 2)"
+            elif not all(math.isfinite(v) for v in data):
+                reason = f"non-finite values {list(data)}"
+            elif max(abs(data[0]), abs(data[1])) > limit:
+                reason = f"|tau| above max_command={limit:g} N·m: {list(data)}"
         if reason is None:
             return np.array(data, dtype=float)
         self.rejected += 1
@@ -395,8 +402,8 @@ class PlantNode(SchemaNode):
                                        f"({self.rejected} rejected so far)")
         return None
 
-    def on_command(self, msg):
-        tau = self.check_command(msg)
+    def on_command(self, data: bytes):
+        tau = self.check_command(data)
         if tau is not None:
             self.last_valid = tau
         elif self.values["on_bad_command"] == "zero":

@@ -14,11 +14,12 @@ from collections import deque
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from uw_manipulator import config
+from uw_manipulator import config, serialized
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
                                           HeldUntilMatched, NodeFinished, SchemaNode,
                                           StartupError, run_node)
-from uw_manipulator.simtime import ns_to_s, period_ns, set_stamp, stamp_ns
+from uw_manipulator.serialized import MalformedMessage
+from uw_manipulator.simtime import ns_to_s, period_ns, set_stamp
 
 
 class TrajectoryNode(SchemaNode):
@@ -36,7 +37,9 @@ class TrajectoryNode(SchemaNode):
         self.trajectory.evaluate(0.0)
         self.lookahead = self.values["lookahead"]
         self.pub = self.create_publisher(JointTrajectory, REF_TOPIC, DATA_QOS)
-        self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS)
+        # Ticks taken serialized: the stamp is all we read (uw_manipulator.serialized).
+        self.sub = self.create_subscription(Clock, CLOCK_TOPIC, self.on_clock, DATA_QOS,
+                                            raw=True)
         self.signal_ready_when_connected([self.sub], self.sub.topic_name, publishers=[self.pub],
                                          at_least=[self.values["ready_subscribers"]])
         # A tick can come before our writer knows the controller (a graph started by hand).
@@ -57,15 +60,19 @@ class TrajectoryNode(SchemaNode):
         raise NodeFinished(0, f"the plant finished its run; {self.n_published} references "
                               "published")
 
-    def on_clock(self, msg: Clock):
-        t_ns = stamp_ns(msg.clock)
+    def on_clock(self, data: bytes):
+        try:
+            t_ns = serialized.stamp_ns(data)
+        except MalformedMessage as exc:
+            self.warn_throttled("bad_tick", f"ignored a tick on {self.sub.topic_name}: {exc}")
+            return
         if t_ns < self.last_tick:
             # A plant started again: a new run from its first tick.
             self.get_logger().info(f"sim time went back from {ns_to_s(self.last_tick):.6f} s to "
                                    f"{ns_to_s(t_ns):.6f} s: a new run, starting over")
             self.sent.clear()
         self.last_tick = t_ns
-        self.set_sim_time(msg.clock)
+        self.set_sim_time_ns(t_ns)
         while self.sent and self.sent[0] < t_ns:
             self.sent.popleft()
         for j in range(self.lookahead + 1):
