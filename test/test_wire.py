@@ -12,6 +12,7 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -43,15 +44,18 @@ def spin_until(ex, cond, timeout=30.0):
 
 def test_plant_rejects_bad_commands_and_keeps_going(graph, ros):
     node, ex = ros
-    bad = [[math.nan, 0.0], [1.0], [1e9, 0.0], [math.inf, 1.0]]
+    # ... and bytes that are no Float64MultiArray (cut inside the data): the plant reads the
+    # serialized command itself.
+    cut = serialize_message(Float64MultiArray(data=[1.0, 2.0]))[:-4]
+    bad = [[math.nan, 0.0], [1.0], cut, [1e9, 0.0], [math.inf, 1.0]]
     pub = node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
     efforts = []
 
     def on_state(msg):
         efforts.append(list(msg.effort))
         k = len(efforts) - 1
-        data = bad[k % 4] if k % 2 else [float(k), -float(k)]   # every other command is bad
-        pub.publish(Float64MultiArray(data=data))
+        data = bad[k // 2 % len(bad)] if k % 2 else [float(k), -float(k)]  # every other is bad
+        pub.publish(data if isinstance(data, bytes) else Float64MultiArray(data=data))
     node.create_subscription(JointState, "/joint_states", on_state, DATA_QOS)
     graph.node("trajectory")
     plant = graph.node("plant", "-p", "duration:=0.02", "-p", "max_command:=1e6",
@@ -93,13 +97,15 @@ def test_controller_rejects_bad_joint_states(graph, ros):
     # Ready once its readers have publishers (ours, the trajectory's) and its writers match.
     graph.probe().wait_ready("/fsmc_controller/ready")
     assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, 30)
-    for name, pos in ((["a", "b"], [0.0, 0.0]), (["joint1", "joint2"], [0.0]),
-                      (["joint1", "joint2"], [math.nan, 0.0])):
+    good = JointState(name=["joint1", "joint2"], position=[0.0, 0.0], velocity=[0.0, 0.0])
+    pub.publish(serialize_message(good)[:-12])      # bytes cut inside the velocities: first,
+    for name, pos in ((["a", "b"], [0.0, 0.0]), (["joint1", "joint2"], [0.0]),  # as the
+                      (["joint1", "joint2"], [math.nan, 0.0])):                # log is throttled
         msg = JointState(name=name, position=pos, velocity=[0.0, 0.0])
         pub.publish(msg)
     spin_until(ex, lambda: "rejected joint state" in ctrl.text(), 10)
     assert ctrl.popen.poll() is None and not cmds
-    assert "rejected joint state" in ctrl.text()
+    assert "rejected joint state: message of" in ctrl.text(), ctrl.text()
 
 
 def test_a_reply_waits_until_the_controller_knows_a_command_subscriber(graph, ros):
