@@ -48,3 +48,31 @@ def test_an_import_error_without_a_stop_is_raised(boot, monkeypatch):
     with pytest.raises(ImportError, match="a broken install"):
         _boot.run("plant", [])
     assert boot == []
+
+
+@pytest.mark.parametrize("convert", [False, True])
+def test_a_stop_while_a_server_process_warms_up_is_exit_0(boot, monkeypatch, convert):
+    """The same for a warm server's waiting process (a fresh-clone CI run got exit 1: the
+    SIGINT landed in rclpy's C extension, whose import reported it as ImportError)."""
+    from uw_manipulator.nodes import _server, _zygote
+
+    def warm():
+        try:
+            signal.raise_signal(signal.SIGTERM)
+        except SystemExit as exc:
+            if convert:
+                raise ImportError("initialization failed") from exc
+            raise
+    monkeypatch.setattr(_server, "warm_node_imports", warm)
+    monkeypatch.setattr(_zygote, "set_parent_death_signal", lambda sig: None)
+
+    class Ended(Exception):
+        pass
+
+    def end(code):
+        boot.append(code)
+        raise Ended           # end_process never returns
+    monkeypatch.setattr(_boot, "end_process", end)
+    with pytest.raises(Ended):
+        _server._waiting_node(-1)
+    assert boot == [0]

@@ -84,6 +84,12 @@ def _stop(signum, frame):
     raise SystemExit(0)
 
 
+def stopping() -> bool:
+    """Whether a stop signal arrived during the start-up imports (whatever error the import it
+    landed in made of its SystemExit)."""
+    return _stopping
+
+
 def exit_code(exc: SystemExit) -> int:
     """The process exit code a ``SystemExit`` stands for (``_stop``'s: 0)."""
     return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
@@ -126,7 +132,7 @@ def run(exe: str, argv: list[str]) -> int:
     except SystemExit as exc:          # a stop signal during the imports (_stop)
         code = exit_code(exc)
     except Exception:
-        if not _stopping:
+        if not stopping():
             raise
         # The stop's SystemExit, turned into another error by the import it landed in (numpy's
         # C-extension import reports any failure of PyCapsule_Import as an ImportError).

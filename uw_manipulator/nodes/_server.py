@@ -106,6 +106,8 @@ def _waiting_node(read_fd: int) -> None:
     except SystemExit:
         _boot.end_process(0)
     except BaseException:
+        if _boot.stopping():            # the stop's SystemExit, made an ImportError by the C
+            _boot.end_process(0)        # extension whose import it landed in (rclpy's)
         import traceback
         traceback.print_exc()           # into the server's log
         _boot.end_process(1)
