@@ -192,7 +192,7 @@ def external_scheduler(tmp_path_factory):
 
 
 def test_interrupted_then_resumed_on_separate_processes_gives_the_same_table(
-        swept, external_scheduler, tmp_path):
+        swept, external_scheduler, tmp_path, monkeypatch):
     """Ctrl-C during `sweep --scheduler` keeps the finished rows (exit 130); `--resume` runs
     only the rest; the table equals the one the two-worker LocalCluster made."""
     sp, ref, _ = swept
@@ -202,11 +202,22 @@ def test_interrupted_then_resumed_on_separate_processes_gives_the_same_table(
     args = ["sweep", str(spec_path), "--out", str(out), "--scheduler", external_scheduler]
     old = sweep.CHECKPOINT_S
     sweep.CHECKPOINT_S = 0.0        # write the table after every batch
+    # The sweep holds after its first partial table until the Ctrl-C has come: warm workers
+    # once finished all 12 runs before the signal (exit 0, a fresh-clone CI run).
+    interrupted = threading.Event()
+    write = table.write
+
+    def write_then_hold(path, rows, names):
+        write(path, rows, names)
+        if 0 < len(rows) < 12 and not interrupted.is_set():
+            interrupted.wait(60)            # the KeyboardInterrupt is raised in here
+    monkeypatch.setattr(table, "write", write_then_hold)
 
     def interrupt_at_first_rows():
         _wait(lambda: len(table.read(out)) > 0 if (out / "runs.parquet").exists() else False,
               120, "the first rows")
         os.kill(os.getpid(), signal.SIGINT)
+        interrupted.set()
     watcher = threading.Thread(target=interrupt_at_first_rows, daemon=True)
     handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     try:
