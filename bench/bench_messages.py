@@ -1,11 +1,13 @@
-"""Reading the lockstep critical path's messages: rclpy's message objects against
+"""Reading and writing the lockstep critical path's messages: rclpy's message objects against
 :mod:`uw_manipulator.serialized`.
 
 Run: ``python bench/bench_messages.py`` (a few seconds; prints a Markdown table).  Per message
-of the paper graph's layout: ``deserialize_message`` (what a typed subscription hands a
-callback: the bytes turned into a Python message object) and the serialized reader the nodes
-use, best of 5 over 20,000 messages, in one warm process.  In a graph every message comes just
-after a wake-up, which makes both several times slower here; the difference stays.
+of the paper graph's layout, best of 5 over 20,000 messages in one warm process: reading,
+``deserialize_message`` (what a typed subscription hands a callback: the bytes turned into a
+Python message object) against the serialized reader the nodes use; writing, filling a message
+object and ``serialize_message`` (what publishing a message object costs before DDS) against
+:class:`~uw_manipulator.serialized.Encoder`. In a graph every message comes just after a
+wake-up, which makes all of them several times slower here; the difference stays.
 """
 
 import time
@@ -46,18 +48,51 @@ def main():
          serialized.float64_multiarray),
         ("rosgraph_msgs/Clock (the tick)", Clock(), serialized.stamp_ns),
     ]
-    print("| message | bytes | rclpy message object | uw_manipulator.serialized |")
-    print("|---|---|---|---|")
-    total = [0.0, 0.0]
+    print("| message | bytes | read: rclpy message object | read: serialized | "
+          "write: rclpy message object | write: serialized.Encoder |")
+    print("|---|---|---|---|---|---|")
+    total = [0.0] * 4
     for label, msg, read in cases:
         data = serialize_message(msg)
-        a = per_call(lambda d, t=type(msg): deserialize_message(d, t), data)
-        b = per_call(read, data)
-        total[0] += a
-        total[1] += b
-        print(f"| {label} | {len(data)} | {a * 1e6:.1f} µs | {b * 1e6:.1f} µs |")
-    print(f"| one lockstep step (each read once) | | {total[0] * 1e6:.1f} µs | "
-          f"{total[1] * 1e6:.1f} µs |")
+        enc = serialized.Encoder(data, read)
+        values = fields(read(data))
+        t = (per_call(lambda d, t=type(msg): deserialize_message(d, t), data),
+             per_call(read, data),
+             per_call(lambda m: serialize_message(refill(m)), msg),
+             per_call(lambda v: enc.write(*v), values))
+        total = [a + b for a, b in zip(total, t)]
+        print(f"| {label} | {len(data)} | " + " | ".join(f"{x * 1e6:.1f} µs" for x in t) + " |")
+    print("| one lockstep step (each once) | | "
+          + " | ".join(f"{x * 1e6:.1f} µs" for x in total) + " |")
+
+
+def fields(read_result):
+    """The number fields of a reader's result, in Encoder.write's order."""
+    if isinstance(read_result, int):                          # a stamp
+        return (read_result,)
+    if isinstance(read_result, tuple) and not hasattr(read_result, "_fields"):
+        return (read_result,)                                 # a Float64MultiArray's data
+    if hasattr(read_result, "points"):
+        out = [read_result.stamp_ns]
+        for p in read_result.points:
+            out += [p.positions, p.velocities, p.accelerations, p.effort, p.time_from_start_ns]
+        return tuple(out)
+    return (read_result.stamp_ns, read_result.position, read_result.velocity,
+            read_result.effort)
+
+
+def refill(msg):
+    """Set the numbers of ``msg`` again, as a node does before publishing a message object."""
+    if isinstance(msg, JointState):
+        msg.position, msg.velocity, msg.effort = [0.1, 0.2], [0.3, 0.4], [1.0, 2.0]
+    elif isinstance(msg, JointTrajectory):
+        msg.points = [JointTrajectoryPoint(positions=[1.0, 2.0], velocities=[3.0, 4.0],
+                                           accelerations=[5.0, 6.0])]
+    elif isinstance(msg, Float64MultiArray):
+        msg.data = [1.0, -1.0]
+    else:
+        msg.clock.sec, msg.clock.nanosec = 1, 2
+    return msg
 
 
 if __name__ == "__main__":

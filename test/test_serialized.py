@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import serialized
@@ -129,3 +129,100 @@ def test_not_cdr_and_bad_text_are_refused():
     data[data.index(b"joint1")] = 0xFF          # not UTF-8
     with pytest.raises(MalformedMessage, match="string"):
         serialized.joint_state(bytes(data))
+
+
+def swap_numbers(msg, rng):
+    """The numbers of ``msg`` (a message object) replaced by random ones, in place; the values
+    in serialization order, as Encoder.write takes them."""
+    out = []
+
+    def stamp(t):
+        t.sec, t.nanosec = int(rng.integers(-2**31, 2**31)), int(rng.integers(0, 10**9))
+        out.append(t.sec * 1_000_000_000 + t.nanosec)
+
+    def floats(obj, name):
+        vals = [float(v) for v in rng.normal(size=len(getattr(obj, name)))]
+        setattr(obj, name, vals)
+        out.append(vals)
+
+    if isinstance(msg, Clock):
+        stamp(msg.clock)
+    elif isinstance(msg, Float64MultiArray):
+        floats(msg, "data")
+    else:
+        stamp(msg.header.stamp)
+        if isinstance(msg, JointState):
+            for f in ("position", "velocity", "effort"):
+                floats(msg, f)
+        else:
+            for pt in msg.points:
+                for f in ("positions", "velocities", "accelerations", "effort"):
+                    floats(pt, f)
+                stamp(pt.time_from_start)
+    return out
+
+
+@settings(max_examples=100, deadline=None)
+@given(names=st.lists(texts, max_size=3), n=st.integers(0, 4), points=st.integers(0, 2),
+       seed=st.integers(0, 2**32 - 1))
+def test_an_encoder_writes_what_rclpy_reads_back(names, n, points, seed):
+    """A template's numbers rewritten: rclpy deserializes exactly the message with the new
+    numbers (strings, lengths and layout kept)."""
+    from rclpy.serialization import deserialize_message
+
+    rng = np.random.default_rng(seed)
+    msgs = [
+        (serialized.joint_state, JointState(name=names, position=[0.0] * n,
+                                            velocity=[1.0] * (n // 2), effort=[2.0] * n)),
+        (serialized.joint_trajectory, JointTrajectory(joint_names=names, points=[
+            JointTrajectoryPoint(positions=[0.0] * n, velocities=[0.0] * n,
+                                 accelerations=[0.0] * (n % 3)) for _ in range(points)])),
+        (serialized.float64_multiarray, Float64MultiArray(data=[0.0] * n, layout=MultiArrayLayout(
+            dim=[MultiArrayDimension(label=x, size=n, stride=n) for x in names]))),
+        (serialized.stamp_ns, Clock()),
+    ]
+    for read, msg in msgs:
+        enc = serialized.Encoder(serialize_message(msg), read)
+        values = swap_numbers(msg, rng)
+        assert enc.fields == len(values)
+        data = enc.write(*values)
+        back = deserialize_message(data, type(msg))
+        assert back == msg, (read.__name__, msg, back)
+
+
+def test_an_encoder_refuses_a_wrong_number_of_values():
+    enc = serialized.Encoder(serialize_message(JointState(position=[0.0, 0.0])),
+                             serialized.joint_state)
+    with pytest.raises(ValueError, match="4 fields"):
+        enc.write(0, [1.0, 2.0])
+    with pytest.raises(struct.error):
+        enc.write(0, [1.0], [], [])          # a sequence of another length
+
+
+@pytest.mark.parametrize("read,msg", paper_messages())
+def test_encoded_messages_have_the_size_readers_check(read, msg):
+    """No bytes after the last field but its padding to 4: rosbags refuses a message whose
+    size does not match (rclpy's serialize_message adds 4 to a one-point JointTrajectory)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    data = serialized.Encoder(serialize_message(msg), read).write(
+        *fields_of(read(serialize_message(msg))))
+    assert len(data) % 4 == 0
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got = store.deserialize_cdr(data, type(msg).__module__.split(".")[0] + "/msg/"
+                                + type(msg).__name__)
+    assert got is not None
+
+
+def fields_of(result):
+    """A reader's result as Encoder.write's values."""
+    if isinstance(result, int):
+        return (result,)
+    if not hasattr(result, "_fields"):
+        return (result,)
+    if hasattr(result, "points"):
+        out = [result.stamp_ns]
+        for p in result.points:
+            out += [p.positions, p.velocities, p.accelerations, p.effort, p.time_from_start_ns]
+        return out
+    return (result.stamp_ns, result.position, result.velocity, result.effort)

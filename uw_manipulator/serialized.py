@@ -4,8 +4,9 @@ A lockstep step hands a few small messages from node to node, and rclpy turns ea
 delivers into a Python message object (20-50 µs a message here, several times that on a VM
 whose CPU has just woken up).  The nodes therefore take the messages of the critical path
 serialized (``raw=True``) and read the few numbers they need here: a state, a reference, a
-command, a tick.  (:mod:`uw_manipulator.bag.cdr` reads whole topics of a bag at once; this
-module reads one message.)
+command, a tick; and they send theirs as bytes made by :class:`Encoder`, which rewrites the
+numbers of a message serialized once.  (:mod:`uw_manipulator.bag.cdr` reads whole topics of a
+bag at once; this module one message.)
 
 Encoding: plain CDR (XCDR1) as ROS 2 writes it: a 4-byte encapsulation header (``00 00``
 big-endian, ``00 01`` little-endian, two option bytes), then the fields in order, each aligned
@@ -106,17 +107,18 @@ class JointTrajectoryData(NamedTuple):
     points: tuple[TrajectoryPointData, ...]
 
 
-def joint_state(data: bytes) -> JointStateData:
-    """Read a serialized sensor_msgs/JointState."""
-    c = _Cursor(data)
+def _walk_joint_state(c: _Cursor) -> JointStateData:
     stamp = c.time_ns()
     return JointStateData(stamp, c.string(), c.strings(), c.float64s(), c.float64s(),
                           c.float64s())
 
 
-def joint_trajectory(data: bytes) -> JointTrajectoryData:
-    """Read a serialized trajectory_msgs/JointTrajectory."""
-    c = _Cursor(data)
+def joint_state(data: bytes) -> JointStateData:
+    """Read a serialized sensor_msgs/JointState."""
+    return _walk_joint_state(_Cursor(data))
+
+
+def _walk_joint_trajectory(c: _Cursor) -> JointTrajectoryData:
     stamp = c.time_ns()
     frame_id = c.string()
     names = c.strings()
@@ -124,6 +126,11 @@ def joint_trajectory(data: bytes) -> JointTrajectoryData:
                                        c.time_ns())
                    for _ in range(c.count()))
     return JointTrajectoryData(stamp, frame_id, names, points)
+
+
+def joint_trajectory(data: bytes) -> JointTrajectoryData:
+    """Read a serialized trajectory_msgs/JointTrajectory."""
+    return _walk_joint_trajectory(_Cursor(data))
 
 
 def skip_multiarray_layout(cursor) -> None:
@@ -136,11 +143,14 @@ def skip_multiarray_layout(cursor) -> None:
     cursor.count()                      # data_offset
 
 
-def float64_multiarray(data: bytes) -> tuple[float, ...]:
-    """The ``data`` of a serialized std_msgs/Float64MultiArray (its layout is skipped)."""
-    c = _Cursor(data)
+def _walk_float64_multiarray(c: _Cursor) -> tuple[float, ...]:
     skip_multiarray_layout(c)
     return c.float64s()
+
+
+def float64_multiarray(data: bytes) -> tuple[float, ...]:
+    """The ``data`` of a serialized std_msgs/Float64MultiArray (its layout is skipped)."""
+    return _walk_float64_multiarray(_Cursor(data))
 
 
 def stamp_ns(data: bytes) -> int:
@@ -151,3 +161,74 @@ def stamp_ns(data: bytes) -> int:
         raise MalformedMessage(f"no stamp in {len(data)} bytes starting {bytes(data[:4]).hex()}")
     sec, nsec = _TIME["<" if data[1] else ">"](data, _HEADER)
     return sec * 1_000_000_000 + nsec
+
+
+class _Marking(_Cursor):
+    """A cursor that notes where each number field is (in the order read)."""
+
+    __slots__ = ("numbers",)
+
+    def __init__(self, data: bytes):
+        super().__init__(data)
+        self.numbers: list[tuple[int, struct.Struct, bool]] = []   # offset, packer, is time
+
+    def time_ns(self) -> int:
+        t = super().time_ns()
+        self.numbers.append((self.pos - 8, struct.Struct(self.end + "iI"), True))
+        return t
+
+    def float64s(self) -> tuple[float, ...]:
+        values = super().float64s()
+        n = len(values)
+        self.numbers.append((self.pos - 8 * n, struct.Struct(f"{self.end}{n}d"), False))
+        return values
+
+
+#: The message types an :class:`Encoder` writes: the reader of each and how it walks them.
+_WALKS = {joint_state: _walk_joint_state, joint_trajectory: _walk_joint_trajectory,
+          float64_multiarray: _walk_float64_multiarray, stamp_ns: lambda c: c.time_ns()}
+
+
+class Encoder:
+    """Messages of one layout written as bytes: a serialized template with its numbers
+    rewritten.
+
+    Parameters
+    ----------
+    template : bytes
+        One message, serialized (rclpy's ``serialize_message``); its strings and sequence
+        lengths are those of every message written.
+    read : callable
+        This module's reader of its type (:func:`joint_state`, :func:`joint_trajectory`,
+        :func:`float64_multiarray`, or :func:`stamp_ns` for a rosgraph_msgs/Clock).
+
+    :meth:`write` takes the message's number fields in the order they are serialized: a time
+    as integer ns (a header stamp, a ``time_from_start``), a float64 sequence as a sequence of
+    its (fixed) length; strings and lengths stay the template's.
+    """
+
+    def __init__(self, template: bytes, read):
+        c = _Marking(template)
+        _WALKS[read](c)
+        # rclpy's serialize_message may add bytes after the last field (4 to a one-point
+        # JointTrajectory), where DDS sends none; a reader that checks the size (rosbags)
+        # wants the fields padded to a multiple of 4 and no more.
+        self._template = bytes(template[:c.pos + (-c.pos % 4)])
+        self._fields = c.numbers
+
+    @property
+    def fields(self) -> int:
+        """How many values :meth:`write` takes."""
+        return len(self._fields)
+
+    def write(self, *values) -> bytes:
+        """The serialized message with these numbers."""
+        if len(values) != len(self._fields):
+            raise ValueError(f"{len(values)} values for {len(self._fields)} fields")
+        buf = bytearray(self._template)
+        for (offset, packer, is_time), value in zip(self._fields, values):
+            if is_time:
+                packer.pack_into(buf, offset, *divmod(value, 1_000_000_000))
+            else:
+                packer.pack_into(buf, offset, *value)
+        return bytes(buf)
