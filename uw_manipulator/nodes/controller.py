@@ -12,6 +12,7 @@ from collections import OrderedDict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
@@ -79,12 +80,19 @@ class ControllerNode(SchemaNode):
         # A state is stamped with its clock tick: the node's sim clock follows the states, which
         # spares a /clock wake-up on the lockstep critical path.
         self.take_over_sim_clock()
-        self.cmd = Float64MultiArray()
-        self.internals = Float64MultiArray()
-        self.internals.layout.dim = [
+        # Sent as bytes: a message serialized once, its numbers rewritten at every reply
+        # (uw_manipulator.serialized; rclpy's conversion of a message object costs more).
+        self.n_internals = 2 * len(INTERNAL_NAMES)
+        internals = Float64MultiArray(data=[0.0] * self.n_internals)
+        internals.layout.dim = [
             MultiArrayDimension(label="quantity", size=len(INTERNAL_NAMES),
                                 stride=2 * len(INTERNAL_NAMES)),
             MultiArrayDimension(label="joint", size=2, stride=2)]
+        self.internals_bytes = serialized.Encoder(serialize_message(internals),
+                                                  serialized.float64_multiarray)
+        self.cmd_bytes = serialized.Encoder(
+            serialize_message(Float64MultiArray(data=[0.0] * len(JOINT_NAMES))),
+            serialized.float64_multiarray)
         self.get_logger().info(f"{kind} controller, dt={self.values['dt']:g} s, gains "
                                f"{self.controller.gains()}")
 
@@ -189,10 +197,8 @@ class ControllerNode(SchemaNode):
         tau = self.controller.compute(q, dq, qd, dqd, ddqd)
         # Internals before the command: sent after it they could leave after the plant's next
         # tick, and a recorder would log them at step k or k+1 depending on that race.
-        self.internals.data = self.controller.out[:2 * len(INTERNAL_NAMES)].tolist()
-        self.int_pub.publish(self.internals)
-        self.cmd.data = [float(tau[0]), float(tau[1])]
-        self.cmd_out.publish(self.cmd)
+        self.int_pub.publish(self.internals_bytes.write(self.controller.out[:self.n_internals]))
+        self.cmd_out.publish(self.cmd_bytes.write(tau[:2]))
 
     def apply_runtime(self, values: dict, changes: dict) -> None:
         self.controller.set_gains(**config.runtime_gains(self.kind, values))

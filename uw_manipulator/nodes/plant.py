@@ -7,14 +7,15 @@ Realtime: step on a wall timer at 1/dt with the latest valid command held.
 
 from __future__ import annotations
 
-import array
 import math
 import time
 from collections import deque
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
@@ -125,13 +126,19 @@ class PlantNode(SchemaNode):
         self.waiting_report: str | None = None      # what the last start-up report said
         self.next_report = 0.0
         self.take_over_sim_clock()      # the plant makes /clock: no need to read it back
-        self._clock_msg = Clock()
-        self._state_msg = JointState()
-        self._state_msg.name = list(JOINT_NAMES)
-        self._breakdown = breakdown_msg(BREAKDOWN_ROWS)
-        # The kernel writes the six values straight into the array the message serialises.
-        self._breakdown_data = array.array("d", bytes(8 * 2 * len(BREAKDOWN_ROWS)))
-        self._breakdown_values = np.frombuffer(self._breakdown_data, dtype=float)
+        # Sent as bytes: a message serialized once, its numbers rewritten at every step
+        # (uw_manipulator.serialized; rclpy's conversion of a message object costs more).
+        zeros = [0.0] * len(JOINT_NAMES)
+        self._clock_bytes = serialized.Encoder(serialize_message(Clock()), serialized.stamp_ns)
+        self._state_bytes = serialized.Encoder(serialize_message(JointState(
+            name=list(JOINT_NAMES), position=zeros, velocity=zeros, effort=zeros)),
+            serialized.joint_state)
+        breakdown = breakdown_msg(BREAKDOWN_ROWS)
+        breakdown.data = [0.0] * (2 * len(BREAKDOWN_ROWS))
+        self._breakdown_bytes = serialized.Encoder(serialize_message(breakdown),
+                                                   serialized.float64_multiarray)
+        # The kernel writes the six values straight into this array.
+        self._breakdown_values = np.zeros(2 * len(BREAKDOWN_ROWS))
         self.next_breakdown_ns = 0
         self.watchdog = self.wall_timer(STARTUP_POLL_S, self.on_watchdog)
         self.stats_timer = self.wall_timer(v["stats_period"], self.publish_stats) \
@@ -332,23 +339,20 @@ class PlantNode(SchemaNode):
     def publish_state(self):
         t_ns = self.stepper.t_ns
         x = self.stepper.x
-        set_stamp(self._clock_msg.clock, t_ns)
-        self.clock_pub.publish(self._clock_msg)
-        self.set_sim_time(self._clock_msg.clock)
-        msg = self._state_msg
-        set_stamp(msg.header.stamp, t_ns)
-        msg.position = [float(x[0]), float(x[1])]
-        msg.velocity = [float(x[2]), float(x[3])]
-        msg.effort = [float(self.tau[0]), float(self.tau[1])]
+        self.clock_pub.publish(self._clock_bytes.write(t_ns))
+        self.set_sim_time_ns(t_ns)
+        state = self._state_bytes.write(t_ns, x[:2], x[2:], self.tau)
         self.fresh = False
         self.t_sent = time.monotonic()
         self.waiting = True
-        self.state_pub.publish(msg)
+        self.state_pub.publish(state)
         if self.values["publish_breakdown"] and t_ns >= self.next_breakdown_ns:
             self.publish_breakdown(x)
             self.next_breakdown_ns = t_ns + round(self.values["breakdown_period"] * 1e9)
         if self.values["publish_markers"] and t_ns >= self.next_marker_ns:
-            self.marker_pub.publish(self.markers(x, msg.header.stamp))
+            stamp = Time()
+            set_stamp(stamp, t_ns)
+            self.marker_pub.publish(self.markers(x, stamp))
             self.next_marker_ns = t_ns + max(1, round(self.values["marker_period"] * 1e9))
 
     def breakdown_terms(self, x):
@@ -359,8 +363,7 @@ class PlantNode(SchemaNode):
 
     def publish_breakdown(self, x):
         self.breakdown_terms(x)
-        self._breakdown.data = self._breakdown_data
-        self.breakdown_pub.publish(self._breakdown)
+        self.breakdown_pub.publish(self._breakdown_bytes.write(self._breakdown_values))
 
     def advance(self):
         """Integrate one period under ``self.tau``; finish at the end of the run."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -19,7 +20,7 @@ from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, RE
                                           HeldUntilMatched, NodeFinished, SchemaNode,
                                           StartupError, run_node)
 from uw_manipulator.serialized import MalformedMessage
-from uw_manipulator.simtime import ns_to_s, period_ns, set_stamp
+from uw_manipulator.simtime import ns_to_s, period_ns
 
 
 class TrajectoryNode(SchemaNode):
@@ -51,8 +52,13 @@ class TrajectoryNode(SchemaNode):
         self.sent: deque[int] = deque()
         self.last_tick = -1
         self.n_published = 0
-        self.msg = JointTrajectory()
-        self.msg.joint_names = list(JOINT_NAMES)
+        # Sent as bytes: a reference serialized once, its numbers rewritten for every stamp
+        # (uw_manipulator.serialized; rclpy's conversion of a message object costs more).
+        zeros = [0.0] * len(JOINT_NAMES)
+        self.ref_bytes = serialized.Encoder(serialize_message(JointTrajectory(
+            joint_names=list(JOINT_NAMES), points=[JointTrajectoryPoint(
+                positions=zeros, velocities=zeros, accelerations=zeros)])),
+            serialized.joint_trajectory)
         self.get_logger().info(f"trajectory {self.values['preset']} on {self.pub.topic_name}, "
                                f"lookahead {self.lookahead} step(s) of {self.values['dt']:g} s")
 
@@ -83,10 +89,8 @@ class TrajectoryNode(SchemaNode):
 
     def publish(self, t_ns: int):
         pos, vel, acc = self.trajectory.evaluate(ns_to_s(t_ns))
-        set_stamp(self.msg.header.stamp, t_ns)
-        self.msg.points = [JointTrajectoryPoint(positions=pos.tolist(), velocities=vel.tolist(),
-                                                accelerations=acc.tolist())]
-        self.out.publish(self.msg)
+        # stamp; the point's positions, velocities, accelerations, effort, time_from_start
+        self.out.publish(self.ref_bytes.write(t_ns, pos, vel, acc, (), 0))
         self.n_published += 1
 
 
