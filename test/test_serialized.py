@@ -119,16 +119,43 @@ def test_every_truncation_is_refused(read, msg):
             read(data[:n])
 
 
-def test_not_cdr_and_bad_text_are_refused():
+def test_not_cdr_is_refused():
     for read in (serialized.stamp_ns, serialized.joint_state):
         with pytest.raises(MalformedMessage):
             read(b"\x01\x00\x00\x00" + bytes(8))
     with pytest.raises(MalformedMessage, match="not plain CDR"):
         serialized.float64_multiarray(b"\x00\x02\x00\x00" + bytes(8))
-    data = bytearray(serialize_message(JointState(name=["joint1"])))
-    data[data.index(b"joint1")] = 0xFF          # not UTF-8
-    with pytest.raises(MalformedMessage, match="string"):
-        serialized.joint_state(bytes(data))
+
+
+def test_strings_are_read_as_rclpy_reads_them():
+    """Bytes that are not UTF-8 replaced, a missing NUL tolerated (another vendor's writer)."""
+    from rclpy.serialization import deserialize_message
+
+    data = bytearray(serialize_message(JointState(name=["joint1"], position=[1.0])))
+    data[data.index(b"joint1")] = 0xFF
+    assert serialized.joint_state(bytes(data)).names == \
+        tuple(deserialize_message(bytes(data), JointState).name)
+    # "ab" with length 2 and no NUL, then an empty position sequence.
+    body = struct.pack("<iI", 0, 0) + struct.pack("<I", 1) + b"\x00" + b"\x00" * 3
+    body += struct.pack("<I", 1) + struct.pack("<I", 2) + b"ab" + b"\x00" * 2
+    body += struct.pack("<III", 0, 0, 0)
+    data = b"\x00\x01\x00\x00" + body
+    assert serialized.joint_state(data).names == ("ab",)
+    assert list(deserialize_message(data, JointState).name) == ["ab"]
+
+
+def test_encoded_padding_is_zero():
+    """The template's alignment gaps (rclpy leaves heap bytes there) are zeros: every process
+    sends the same bytes for the same numbers."""
+    msg = JointState(name=["joint1", "joint2"], position=[0.0, 0.0], velocity=[0.0, 0.0],
+                     effort=[0.0, 0.0])
+    raw = bytearray(serialize_message(msg))
+    for k in (17, 18, 19, 35, 47):              # the gaps after frame_id and the two names
+        raw[k] = 0xAB
+    data = serialized.Encoder(bytes(raw), serialized.joint_state).write(
+        5, [1.0, 2.0], [3.0, 4.0], [5.0, 6.0])
+    assert all(data[k] == 0 for k in (17, 18, 19, 35, 47)), data.hex()
+    assert serialized.joint_state(data).position == (1.0, 2.0)
 
 
 def swap_numbers(msg, rng):

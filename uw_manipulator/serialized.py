@@ -59,12 +59,12 @@ class _Cursor:
         return sec * 1_000_000_000 + nsec
 
     def string(self) -> str:
+        """A string; its terminating NUL dropped (kept, as Fast CDR does, if missing) and bytes
+        that are not UTF-8 replaced, as rclpy's message conversion does."""
         n = self.count()
         start = self._at(n, 1)
-        try:
-            return bytes(self.data[start:start + max(n - 1, 0)]).decode()
-        except UnicodeDecodeError as exc:
-            raise MalformedMessage(f"string at offset {start}: {exc}") from None
+        raw = bytes(self.data[start:start + n])
+        return (raw[:-1] if raw.endswith(b"\x00") else raw).decode(errors="replace")
 
     def strings(self) -> tuple[str, ...]:
         return tuple(self.string() for _ in range(self.count()))
@@ -164,13 +164,22 @@ def stamp_ns(data: bytes) -> int:
 
 
 class _Marking(_Cursor):
-    """A cursor that notes where each number field is (in the order read)."""
+    """A cursor that notes where each number field is (in the order read), and the alignment
+    gaps between fields."""
 
-    __slots__ = ("numbers",)
+    __slots__ = ("numbers", "gaps")
 
     def __init__(self, data: bytes):
         super().__init__(data)
         self.numbers: list[tuple[int, struct.Struct, bool]] = []   # offset, packer, is time
+        self.gaps: list[tuple[int, int]] = []
+
+    def _at(self, size: int, align: int) -> int:
+        before = self.pos
+        start = super()._at(size, align)
+        if start > before:
+            self.gaps.append((before, start))
+        return start
 
     def time_ns(self) -> int:
         t = super().time_ns()
@@ -213,7 +222,13 @@ class Encoder:
         # rclpy's serialize_message may add bytes after the last field (4 to a one-point
         # JointTrajectory), where DDS sends none; a reader that checks the size (rosbags)
         # wants the fields padded to a multiple of 4 and no more.
-        self._template = bytes(template[:c.pos + (-c.pos % 4)])
+        end = c.pos + (-c.pos % 4)
+        buf = bytearray(template[:end])
+        # Padding as rclpy's serializer leaves it is whatever its buffer held (heap bytes,
+        # different in every process): zeros instead, so that every run sends the same bytes.
+        for a, b in c.gaps + [(c.pos, end)]:
+            buf[a:b] = bytes(b - a)
+        self._template = bytes(buf)
         self._fields = c.numbers
 
     @property
