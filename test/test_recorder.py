@@ -53,6 +53,23 @@ def test_recorder_clock_follows_the_clock_it_records(recorder):
     assert rec.get_clock().now().nanoseconds == 2_000_000_009
 
 
+def test_a_clock_message_without_a_valid_tick_is_recorded_not_fatal(recorder, tmp_path):
+    """A /clock sample the recorder cannot read a tick from (another encapsulation, cut, a
+    negative time) is recorded like any other message and leaves its clock alone (it used to
+    raise out of the take loop and end the recorder)."""
+    rec = recorder()
+    clock = rec.topics["/clock"]
+    bad = [b"\x00\x07\x00\x00" + bytes(8), tick(1)[:6],
+           serialize_message(Clock(clock=Time(sec=-5, nanosec=0)))]
+    rec.record([(clock, tick(2), info(1, 1))] +
+               [(clock, b, info(2 + k, 2 + k)) for k, b in enumerate(bad)] +
+               [(clock, tick(3), info(9, 5))])
+    assert rec.get_clock().now().nanoseconds == 3_000_000_000
+    rec.writer.close()
+    got = [data for _, _, _, data in iter_messages(tmp_path / "b", ["/clock"])]
+    assert len(got) == 5 and all(b in got for b in bad)
+
+
 def test_a_message_waits_for_the_tick_after_it_and_is_logged_at_the_one_before(recorder, tmp_path):
     rec = recorder()
     clock, x = rec.topics["/clock"], rec.topics["/x"]

@@ -208,8 +208,8 @@ class RecorderNode(SchemaNode):
         now_wall = time.monotonic_ns()
         for entry, data, info in batch:
             entry.tracker.observe(info["publication_sequence_number"])
-            if entry.is_clock:
-                tick = cdr_stamp_ns(data)
+            tick = cdr_stamp_ns(data) if entry.is_clock else None
+            if tick is not None and tick >= 0:   # a /clock without a valid tick: as others
                 log_clock.tick(info["source_timestamp"], tick)
                 self.sim_ns = tick
                 out.append((entry.info, data, tick, info["source_timestamp"]))
