@@ -96,14 +96,25 @@ def test_controller_rejects_bad_joint_states(graph, ros):
     ctrl = graph.node("fsmc_controller")
     # Ready once its readers have publishers (ours, the trajectory's) and its writers match.
     graph.probe().wait_ready("/fsmc_controller/ready")
-    assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, 30)
+    from diagnostic_msgs.msg import DiagnosticArray
+    said = []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: said.extend(s.message for s in m.status), 10)
+    assert spin_until(ex, lambda: pub.get_subscription_count() >= 1
+                      and node.count_publishers("/diagnostics") >= 1, 30)
     good = JointState(name=["joint1", "joint2"], position=[0.0, 0.0], velocity=[0.0, 0.0])
     pub.publish(serialize_message(good)[:-12])      # bytes cut inside the velocities: first,
     for name, pos in ((["a", "b"], [0.0, 0.0]), (["joint1", "joint2"], [0.0]),  # as the
                       (["joint1", "joint2"], [math.nan, 0.0])):                # log is throttled
         msg = JointState(name=name, position=pos, velocity=[0.0, 0.0])
         pub.publish(msg)
-    spin_until(ex, lambda: "rejected joint state" in ctrl.text(), 10)
+    good.header.stamp.sec = -1                      # ROS time is never negative (rclpy
+    pub.publish(good)                               # raised on it, out of the callback)
+    # Then a valid state: held (no reference comes), reported on /diagnostics, which shows
+    # the controller took every message before it (one writer: in order) and lives on.
+    good.header.stamp.sec = 42
+    pub.publish(good)
+    assert spin_until(ex, lambda: any("t=42.000000" in m for m in said), 30), (said, ctrl.text())
     assert ctrl.popen.poll() is None and not cmds
     assert "rejected joint state: message of" in ctrl.text(), ctrl.text()
 

@@ -115,6 +115,8 @@ class ControllerNode(SchemaNode):
             return self.reject("joint state", f"{len(msg.position)} positions and "
                                               f"{len(msg.velocity)} velocities, need 2 finite each")
         t_ns = msg.stamp_ns
+        if t_ns < 0:                # ROS time is never negative (rclpy raises on it)
+            return self.reject("joint state", f"negative stamp {t_ns} ns")
         if t_ns < self.last_ns:
             self.new_run(t_ns)
         self.set_sim_time_ns(t_ns)

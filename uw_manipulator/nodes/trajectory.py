@@ -69,6 +69,8 @@ class TrajectoryNode(SchemaNode):
     def on_clock(self, data: bytes):
         try:
             t_ns = serialized.stamp_ns(data)
+            if t_ns < 0:            # ROS time is never negative (rclpy raises on it)
+                raise MalformedMessage(f"negative time {t_ns} ns")
         except MalformedMessage as exc:
             self.warn_throttled("bad_tick", f"ignored a tick on {self.sub.topic_name}: {exc}")
             return
