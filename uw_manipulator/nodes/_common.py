@@ -440,17 +440,17 @@ def lower_priority(nice: int) -> None:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:               # no /proc: the process's niceness, as POSIX has it
         tids = []
-    try:
-        if not tids:
+    if not tids:
+        try:
             os.nice(nice)
-        for tid in tids:
-            try:
-                os.setpriority(os.PRIO_PROCESS, tid,
-                               min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
-            except ProcessLookupError:
-                pass              # a thread that ended meanwhile
-    except OSError:               # not allowed here: the node runs as it is
-        pass
+        except OSError:           # not allowed here: the node runs as it is
+            pass
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid,
+                           min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+        except OSError:           # ended meanwhile, or not allowed: that thread as it is
+            pass
 
 
 def run_node(factory, args=None, name: str | None = None) -> int:
