@@ -19,11 +19,14 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Bool
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
-from uw_manipulator import names
+from uw_manipulator import names, serialized
 from uw_manipulator import schema as config
 from uw_manipulator.nodes import _ddslock, _spin
 from uw_manipulator.simtime import set_stamp
@@ -102,6 +105,17 @@ def _from_ros(value):
 def publisher_node(info) -> str:
     """The full name (``/ns/node``) of the node behind a ``TopicEndpointInfo``."""
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def encoder(template) -> "serialized.Encoder":
+    """A :class:`~uw_manipulator.serialized.Encoder` for messages laid out as ``template`` (a
+    JointState, JointTrajectory, Float64MultiArray or Clock): a node on the lockstep critical
+    path sends bytes with its numbers rewritten, which costs a fraction of rclpy's conversion
+    of a message object."""
+    read = {JointState: serialized.joint_state, JointTrajectory: serialized.joint_trajectory,
+            Float64MultiArray: serialized.float64_multiarray,
+            ClockMsg: serialized.stamp_ns}[type(template)]
+    return serialized.Encoder(serialize_message(template), read)
 
 
 def name_unknown(node: str) -> bool:

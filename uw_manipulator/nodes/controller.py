@@ -12,7 +12,6 @@ from collections import OrderedDict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
@@ -21,7 +20,7 @@ from uw_manipulator import config, names, serialized
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
                                           STATE_TOPIC, HeldUntilMatched, NodeFinished,
-                                          SchemaNode, StartupError, run_node)
+                                          SchemaNode, StartupError, encoder, run_node)
 from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.simtime import ns_to_s
 
@@ -80,19 +79,15 @@ class ControllerNode(SchemaNode):
         # A state is stamped with its clock tick: the node's sim clock follows the states, which
         # spares a /clock wake-up on the lockstep critical path.
         self.take_over_sim_clock()
-        # Sent as bytes: a message serialized once, its numbers rewritten at every reply
-        # (uw_manipulator.serialized; rclpy's conversion of a message object costs more).
+        # Sent as bytes, a template's numbers rewritten at every reply (_common.encoder).
         self.n_internals = 2 * len(INTERNAL_NAMES)
         internals = Float64MultiArray(data=[0.0] * self.n_internals)
         internals.layout.dim = [
             MultiArrayDimension(label="quantity", size=len(INTERNAL_NAMES),
                                 stride=2 * len(INTERNAL_NAMES)),
             MultiArrayDimension(label="joint", size=2, stride=2)]
-        self.internals_bytes = serialized.Encoder(serialize_message(internals),
-                                                  serialized.float64_multiarray)
-        self.cmd_bytes = serialized.Encoder(
-            serialize_message(Float64MultiArray(data=[0.0] * len(JOINT_NAMES))),
-            serialized.float64_multiarray)
+        self.internals_bytes = encoder(internals)
+        self.cmd_bytes = encoder(Float64MultiArray(data=[0.0] * len(JOINT_NAMES)))
         self.get_logger().info(f"{kind} controller, dt={self.values['dt']:g} s, gains "
                                f"{self.controller.gains()}")
 

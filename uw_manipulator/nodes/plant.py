@@ -15,7 +15,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
-from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
@@ -27,7 +26,7 @@ from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
                                           LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
                                           SOLE_SOURCE_GRACE_S,
-                                          STATE_TOPIC, NodeFinished,
+                                          STATE_TOPIC, NodeFinished, encoder,
                                           SchemaNode, StartupError, name_unknown,
                                           publisher_node,
                                           run_node)
@@ -126,17 +125,14 @@ class PlantNode(SchemaNode):
         self.waiting_report: str | None = None      # what the last start-up report said
         self.next_report = 0.0
         self.take_over_sim_clock()      # the plant makes /clock: no need to read it back
-        # Sent as bytes: a message serialized once, its numbers rewritten at every step
-        # (uw_manipulator.serialized; rclpy's conversion of a message object costs more).
+        # Sent as bytes, a template's numbers rewritten at every step (_common.encoder).
         zeros = [0.0] * len(JOINT_NAMES)
-        self._clock_bytes = serialized.Encoder(serialize_message(Clock()), serialized.stamp_ns)
-        self._state_bytes = serialized.Encoder(serialize_message(JointState(
-            name=list(JOINT_NAMES), position=zeros, velocity=zeros, effort=zeros)),
-            serialized.joint_state)
+        self._clock_bytes = encoder(Clock())
+        self._state_bytes = encoder(JointState(name=list(JOINT_NAMES), position=zeros,
+                                               velocity=zeros, effort=zeros))
         breakdown = breakdown_msg(BREAKDOWN_ROWS)
         breakdown.data = [0.0] * (2 * len(BREAKDOWN_ROWS))
-        self._breakdown_bytes = serialized.Encoder(serialize_message(breakdown),
-                                                   serialized.float64_multiarray)
+        self._breakdown_bytes = encoder(breakdown)
         # The kernel writes the six values straight into this array.
         self._breakdown_values = np.zeros(2 * len(BREAKDOWN_ROWS))
         self.next_breakdown_ns = 0

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 from collections import deque
 
-from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import config, serialized
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
                                           HeldUntilMatched, NodeFinished, SchemaNode,
-                                          StartupError, run_node)
+                                          StartupError, encoder, run_node)
 from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.simtime import ns_to_s, period_ns
 
@@ -52,13 +51,11 @@ class TrajectoryNode(SchemaNode):
         self.sent: deque[int] = deque()
         self.last_tick = -1
         self.n_published = 0
-        # Sent as bytes: a reference serialized once, its numbers rewritten for every stamp
-        # (uw_manipulator.serialized; rclpy's conversion of a message object costs more).
+        # Sent as bytes, a template's numbers rewritten for every stamp (_common.encoder).
         zeros = [0.0] * len(JOINT_NAMES)
-        self.ref_bytes = serialized.Encoder(serialize_message(JointTrajectory(
+        self.ref_bytes = encoder(JointTrajectory(
             joint_names=list(JOINT_NAMES), points=[JointTrajectoryPoint(
-                positions=zeros, velocities=zeros, accelerations=zeros)])),
-            serialized.joint_trajectory)
+                positions=zeros, velocities=zeros, accelerations=zeros)]))
         self.get_logger().info(f"trajectory {self.values['preset']} on {self.pub.topic_name}, "
                                f"lookahead {self.lookahead} step(s) of {self.values['dt']:g} s")
 
