@@ -55,7 +55,7 @@ def main():
     for label, msg, read in cases:
         data = serialize_message(msg)
         enc = serialized.Encoder(data, read)
-        values = fields(read(data))
+        values = serialized.numbers(read(data))
         t = (per_call(lambda d, t=type(msg): deserialize_message(d, t), data),
              per_call(read, data),
              per_call(lambda m: serialize_message(refill(m)), msg),
@@ -64,21 +64,6 @@ def main():
         print(f"| {label} | {len(data)} | " + " | ".join(f"{x * 1e6:.1f} µs" for x in t) + " |")
     print("| one lockstep step (each once) | | "
           + " | ".join(f"{x * 1e6:.1f} µs" for x in total) + " |")
-
-
-def fields(read_result):
-    """The number fields of a reader's result, in Encoder.write's order."""
-    if isinstance(read_result, int):                          # a stamp
-        return (read_result,)
-    if isinstance(read_result, tuple) and not hasattr(read_result, "_fields"):
-        return (read_result,)                                 # a Float64MultiArray's data
-    if hasattr(read_result, "points"):
-        out = [read_result.stamp_ns]
-        for p in read_result.points:
-            out += [p.positions, p.velocities, p.accelerations, p.effort, p.time_from_start_ns]
-        return tuple(out)
-    return (read_result.stamp_ns, read_result.position, read_result.velocity,
-            read_result.effort)
 
 
 def refill(msg):

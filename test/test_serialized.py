@@ -233,23 +233,9 @@ def test_encoded_messages_have_the_size_readers_check(read, msg):
     from rosbags.typesys import Stores, get_typestore
 
     data = serialized.Encoder(serialize_message(msg), read).write(
-        *fields_of(read(serialize_message(msg))))
+        *serialized.numbers(read(serialize_message(msg))))
     assert len(data) % 4 == 0
     store = get_typestore(Stores.ROS2_JAZZY)
     got = store.deserialize_cdr(data, type(msg).__module__.split(".")[0] + "/msg/"
                                 + type(msg).__name__)
     assert got is not None
-
-
-def fields_of(result):
-    """A reader's result as Encoder.write's values."""
-    if isinstance(result, int):
-        return (result,)
-    if not hasattr(result, "_fields"):
-        return (result,)
-    if hasattr(result, "points"):
-        out = [result.stamp_ns]
-        for p in result.points:
-            out += [p.positions, p.velocities, p.accelerations, p.effort, p.time_from_start_ns]
-        return out
-    return (result.stamp_ns, result.position, result.velocity, result.effort)

@@ -163,6 +163,19 @@ def stamp_ns(data: bytes) -> int:
     return sec * 1_000_000_000 + nsec
 
 
+def numbers(read_result) -> tuple:
+    """A reader's result as :meth:`Encoder.write`'s values (its number fields in order)."""
+    if isinstance(read_result, JointStateData):
+        return (read_result.stamp_ns, read_result.position, read_result.velocity,
+                read_result.effort)
+    if isinstance(read_result, JointTrajectoryData):
+        out = [read_result.stamp_ns]
+        for p in read_result.points:
+            out += [p.positions, p.velocities, p.accelerations, p.effort, p.time_from_start_ns]
+        return tuple(out)
+    return (read_result,)           # a stamp, or a Float64MultiArray's data
+
+
 class _Marking(_Cursor):
     """A cursor that notes where each number field is (in the order read), and the alignment
     gaps between fields."""
