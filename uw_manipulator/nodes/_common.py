@@ -5,6 +5,7 @@ from __future__ import annotations
 import array
 import copy
 import faulthandler
+import gc
 import os
 import sys
 import time
@@ -484,6 +485,9 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     try:
         node = factory()
         lower_priority(node.values.get("nice", 0))
+        # What start-up made (rclpy, the node and its entities) lives as long as the node:
+        # frozen, the run's garbage collections walk only the objects the run makes.
+        gc.freeze()
         loop = _spin.WaitLoop(node, stop)
         loop.spin(getattr(node, "after_round", None))
         signalled = True

@@ -120,7 +120,7 @@ class _Handler:
 
     def __init__(self, listener: socket.socket, conn: socket.socket | None = None):
         ours, theirs = socket.socketpair()
-        pid = os.fork()
+        pid = _zygote.fork()
         if pid == 0:
             # Neither the listener nor the connection being handed over (it comes through
             # ``theirs``): a node process holding either would outlive its meaning.
@@ -152,7 +152,7 @@ def _handler_main(ctrl: socket.socket) -> None:
         waiting: list[tuple[int, int]] = []
         for _ in range(WARM_NODES):
             r, w = os.pipe()
-            pid = os.fork()
+            pid = _zygote.fork()
             if pid == 0:
                 # Only its own end: a write end held elsewhere would keep another waiting
                 # process from seeing the end of its pipe.
@@ -251,7 +251,7 @@ def _command(conn: socket.socket, close=()) -> int:
     """Fork a process that runs one command for the launcher at the other end of ``conn``
     (:func:`uw_manipulator.serverlink.run_command`): with its standard streams, environment,
     directory and arguments; it sends the exit code back.  The pid, to the server."""
-    pid = os.fork()
+    pid = _zygote.fork()
     if pid:
         return pid
     code = 1

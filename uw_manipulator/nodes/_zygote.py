@@ -21,6 +21,7 @@ children, and BLAS threads are kept off (``OPENBLAS_NUM_THREADS=1``, set by the 
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -50,7 +51,18 @@ def preload() -> None:
     Not rclpy: loading it loads Fast DDS, whose static state (among it the process id its
     participants' GUIDs are made from) would then be the zygote's in every child, and peers
     would take the children for one participant.  Each child imports rclpy itself (a tenth of
-    the start-up); numpy, numba and the kernels, the bulk, come from here."""
+    the start-up); numpy, numba and the kernels, the bulk, come from here.
+
+    The garbage collector is off meanwhile: everything made here lives as long as the
+    process, and collections during these imports only walked it (about 0.1 s)."""
+    gc.disable()
+    try:
+        _preload()
+    finally:
+        gc.enable()
+
+
+def _preload() -> None:
     import yaml  # noqa: F401
 
     from uw_manipulator import config, schema
@@ -206,11 +218,23 @@ def adopt(request: dict) -> None:
         os.chdir(request["cwd"])
 
 
+def fork() -> int:
+    """``os.fork()``, the caller's objects frozen first (:func:`gc.freeze`).
+
+    A full collection in the child would otherwise walk every object inherited from the
+    parent and write to its header, copying every page they lie in: 0.18-0.25 s in each node
+    at its start (numba alone brings some 100,000 objects), against 0.07 s for the same
+    collection in a warm process.  Frozen objects are never collected, in the parent either;
+    what the parent holds at a fork lives as long as it does anyway."""
+    gc.freeze()
+    return os.fork()
+
+
 def fork_child(request: dict, close=()) -> int:
     """Fork the node process of ``request``; the child closes the sockets in ``close`` first
     (a graph handler's connection: the launcher must see the handler's end of file, not
     wait for the node's copy).  Its pid."""
-    pid = os.fork()
+    pid = fork()
     if pid == 0:
         for s in close:
             s.close()

@@ -1,0 +1,66 @@
+"""uw_manipulator.nodes._zygote and the node's start: what a fork inherits is frozen, so no
+garbage collection in a node walks (and copies, page by page) its parent's objects.
+
+Each check runs in a fresh interpreter: the zygote's preload refuses a process with Fast DDS
+loaded (this one has), and a fork from pytest's own process is best avoided.
+"""
+
+import json
+import subprocess
+import sys
+
+from graphutil import graph_env, next_domain
+
+
+def python(code: str, env=None) -> dict:
+    """Run ``code`` in a fresh interpreter; the JSON object its last output line prints."""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_preload_leaves_the_collector_on():
+    got = python("import gc, json\n"
+                 "from uw_manipulator.nodes import _zygote\n"
+                 "_zygote.preload()\n"
+                 "print(json.dumps({'enabled': gc.isenabled()}))")
+    assert got["enabled"] is True
+
+
+def test_a_forked_child_has_its_parents_objects_frozen():
+    got = python("import gc, json, os\n"
+                 "from uw_manipulator.nodes import _zygote\n"
+                 "kept = [[i] for i in range(20000)]\n"       # 20,000 tracked lists
+                 "r, w = os.pipe()\n"
+                 "pid = _zygote.fork()\n"
+                 "if pid == 0:\n"
+                 "    os.write(w, json.dumps({'frozen': gc.get_freeze_count(),\n"
+                 "                            'tracked': len(gc.get_objects())}).encode())\n"
+                 "    os._exit(0)\n"
+                 "os.close(w)\n"
+                 "child = json.loads(os.read(r, 1000))\n"
+                 "os.waitpid(pid, 0)\n"
+                 "print(json.dumps(child))")
+    assert got["frozen"] > 20000
+    assert got["tracked"] < 1000, got
+
+
+SPIN_PROBE = """
+import gc, json
+from uw_manipulator.nodes import _boot, _spin
+
+def spin(self, after_round=None):
+    # Stands in for the node's loop: what a collection would walk once the node runs.
+    print(json.dumps({'frozen': gc.get_freeze_count(), 'tracked': len(gc.get_objects())}),
+          flush=True)
+
+_spin.WaitLoop.spin = spin
+_boot.run('trajectory', ['--ros-args', '-p', 'startup_timeout:=1.0'])
+"""
+
+
+def test_a_node_freezes_what_its_start_up_made_before_it_spins():
+    got = python(SPIN_PROBE, env=graph_env(next_domain()))
+    assert got["frozen"] > 20000          # rclpy, the messages, the node and its entities
+    assert got["tracked"] < 2000, got
