@@ -20,12 +20,15 @@ def python(code: str, env=None) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_preload_leaves_the_collector_on():
+def test_preload_freezes_what_it_loaded_and_leaves_the_collector_on():
     got = python("import gc, json\n"
                  "from uw_manipulator.nodes import _zygote\n"
                  "_zygote.preload()\n"
-                 "print(json.dumps({'enabled': gc.isenabled()}))")
+                 "print(json.dumps({'enabled': gc.isenabled(), 'frozen': gc.get_freeze_count(),\n"
+                 "                  'tracked': len(gc.get_objects())}))")
     assert got["enabled"] is True
+    assert got["frozen"] > 50000          # numpy, numba, the kernels, our modules
+    assert got["tracked"] < 1000, got
 
 
 def test_a_forked_child_has_its_parents_objects_frozen():

@@ -53,12 +53,14 @@ def preload() -> None:
     would take the children for one participant.  Each child imports rclpy itself (a tenth of
     the start-up); numpy, numba and the kernels, the bulk, come from here.
 
-    The garbage collector is off meanwhile: everything made here lives as long as the
-    process, and collections during these imports only walked it (about 0.1 s)."""
+    The garbage collector is off meanwhile and what it made is frozen before it is on again:
+    all of it lives as long as the process, and collections during these imports only walked
+    it (about 0.1 s), as the first one after them would have (every object still young)."""
     gc.disable()
     try:
         _preload()
     finally:
+        gc.freeze()
         gc.enable()
 
 
