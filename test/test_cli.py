@@ -64,3 +64,21 @@ def test_paper_command_runs_studies_through_the_graph(graph, tmp_path):
     again = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
                       "--jobs", "1")
     assert again.returncode == 1 and "--force" in again.stderr
+
+
+def test_a_run_commands_heap_is_frozen_once_its_watcher_is_up():
+    """What `run`/`paper` made before the graph steps (imports, the watcher's rclpy) is frozen:
+    the full collection as a run ends does not walk it.  In a fresh interpreter (the freeze is
+    for the whole process)."""
+    code = ("import gc, sys\n"
+            "from uw_manipulator import cli\n"
+            "from uw_manipulator.nodes import monitor\n"
+            "monitor.RunMonitor = lambda *a: object()\n"
+            "before = gc.get_freeze_count()\n"
+            "cli.Progress('run', 1.0, tty=False).monitor(0)(None)\n"
+            "print(before, gc.get_freeze_count(), len(gc.get_objects()))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    before, frozen, tracked = map(int, out.stdout.split())
+    assert before == 0 and frozen > 10000 and tracked < 1000, out.stdout

@@ -55,8 +55,8 @@ from uw_manipulator.nodes import _boot, _spin
 
 def spin(self, after_round=None):
     # Stands in for the node's loop: what a collection would walk once the node runs.
-    print(json.dumps({'frozen': gc.get_freeze_count(), 'tracked': len(gc.get_objects())}),
-          flush=True)
+    print(json.dumps({'frozen': gc.get_freeze_count(), 'tracked': len(gc.get_objects()),
+                      'enabled': gc.isenabled()}), flush=True)
 
 _spin.WaitLoop.spin = spin
 _boot.run('trajectory', ['--ros-args', '-p', 'startup_timeout:=1.0'])
@@ -64,6 +64,8 @@ _boot.run('trajectory', ['--ros-args', '-p', 'startup_timeout:=1.0'])
 
 
 def test_a_node_freezes_what_its_start_up_made_before_it_spins():
+    """... with the collector off during its imports and construction, and on once it runs."""
     got = python(SPIN_PROBE, env=graph_env(next_domain()))
+    assert got["enabled"] is True
     assert got["frozen"] > 20000          # rclpy, the messages, the node and its entities
     assert got["tracked"] < 2000, got

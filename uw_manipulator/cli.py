@@ -106,8 +106,14 @@ class Progress:
     def monitor(self, domain_id, namespace: str = "/"):
         """The launcher's ``monitor`` factory: follow the graph's plant/stats."""
         def make(graph):
+            import gc
+
             from uw_manipulator.nodes.monitor import RunMonitor
-            return RunMonitor(self.on_stats, domain_id, namespace)
+            watcher = RunMonitor(self.on_stats, domain_id, namespace)
+            # What this command has made so far (imports, the watcher's rclpy) lives as long
+            # as it does: frozen, the full collection as a run ends (35 ms) does not walk it.
+            gc.freeze()
+            return watcher
         return make
 
     def summary(self) -> str:

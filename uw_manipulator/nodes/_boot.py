@@ -22,6 +22,7 @@ Process-wide settings made here, before rclpy starts Fast DDS:
   wall time on a loaded machine, and releases nothing that outlives the process.
 """
 
+import gc
 import importlib
 import os
 import signal
@@ -127,6 +128,9 @@ def run(exe: str, argv: list[str]) -> int:
             sys.stdout.write(node_help(exe))
             return 0
         use_fastdds_profile()
+        # Off until the node is built (run_node freezes what start-up made, then turns it on):
+        # collections during rclpy's imports and the node's construction find nothing to free.
+        gc.disable()
         module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
         code = module.main(args=[exe, *argv])
     except SystemExit as exc:          # a stop signal during the imports (_stop)

@@ -486,8 +486,10 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         node = factory()
         lower_priority(node.values.get("nice", 0))
         # What start-up made (rclpy, the node and its entities) lives as long as the node:
-        # frozen, the run's garbage collections walk only the objects the run makes.
+        # frozen, the run's garbage collections walk only the objects the run makes.  The
+        # collector is on from here (_boot turned it off for the imports).
         gc.freeze()
+        gc.enable()
         loop = _spin.WaitLoop(node, stop)
         loop.spin(getattr(node, "after_round", None))
         signalled = True
