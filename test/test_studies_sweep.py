@@ -32,6 +32,10 @@ vary:
   plant.m2: {grid: [1.5, 1.2]}
 """
 
+# One worker runs the Dask tests (``--dist loadgroup``): one cluster, and the module's sweep
+# fixture made once instead of once per worker and again whenever the order interleaves.
+pytestmark = pytest.mark.xdist_group("dask")
+
 
 def write_spec(tmp_path, text=SPEC, name="spec.yaml"):
     path = tmp_path / name

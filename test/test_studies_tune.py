@@ -1,11 +1,15 @@
 """`tune` on a tiny search: it beats a bad start, and best.yaml loads in `simulate`."""
 
+import pytest
 import yaml
 
 from uw_manipulator import cli
 from uw_manipulator.metrics import summarize
 from uw_manipulator.simulator import SimResult
 from uw_manipulator.studies import spec as S, tune
+
+# With the sweep tests on one worker (``--dist loadgroup``): one Dask cluster for them all.
+pytestmark = pytest.mark.xdist_group("dask")
 
 SPEC = """
 base: [paper.yaml, bad_gains.yaml]
