@@ -71,18 +71,6 @@ def test_lockstep_equals_offline_bit_for_bit(graph, tmp_path, kind, files, durat
     assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
 
 
-@pytest.mark.parametrize("kind", ["smc", "fsmc", "bsmc", "ctpd"])
-def test_each_controller_swaps_in(graph, tmp_path, kind):
-    """Every run leaves a bag: by default under runs/ of the working directory."""
-    r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.3",
-                  cwd=tmp_path)
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "finished: 300 steps" in r.stdout
-    bags = list((tmp_path / "runs").glob(f"{kind}_*/metadata.yaml"))
-    assert len(bags) == 1
-    assert len(read_run(bags[0].parent).t) == 300
-
-
 def test_a_finished_run_ends_every_node_by_itself(graph, tmp_path):
     """INTERFACES: a run that reaches the plant's duration ends in order, no signal needed:
     the plant announces it on plant/finished, every node exits 0, the bag is complete."""
@@ -343,15 +331,21 @@ def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_
     assert not graph_processes(logs)
 
 
-def test_consecutive_short_runs_never_fail(graph, tmp_path):
-    """A small soak in CI (bench/soak.py runs the long one): recorded runs back to back, all
-    four controllers, every one exits 0 by itself and loses nothing."""
+def test_consecutive_short_runs_never_fail_and_each_controller_swaps_in(graph, tmp_path):
+    """A small soak in CI (bench/soak.py runs the long one): recorded runs back to back, each of
+    the four controllers swapped in by ``--controller``; every one exits 0 by itself, loses
+    nothing, and leaves its bag where a user finds it: under runs/ of the working directory."""
     for k, kind in enumerate(["fsmc", "smc", "bsmc", "ctpd", "fsmc"]):
-        bag = tmp_path / f"run{k}"
+        cwd = tmp_path / f"run{k}"
+        cwd.mkdir()
         r = graph.cli("run", "--controller", kind, "--params", PAPER, "--duration", "0.2",
-                      "--bag", str(bag))
+                      cwd=cwd)
         assert r.returncode == 0, f"run {k} ({kind}): {r.stdout}{r.stderr}"
-        assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
+        assert "finished: 200 steps" in r.stdout
+        bags = [m.parent for m in (cwd / "runs").glob(f"{kind}_*/metadata.yaml")]
+        assert len(bags) == 1, list((cwd / "runs").iterdir())
+        assert len(read_run(bags[0]).t) == 200
+        assert read_metadata(bags[0])["custom_data"]["lost_messages_total"] == "0"
 
 
 def _start_run(graph, tmp_path):
