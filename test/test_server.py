@@ -193,21 +193,34 @@ def test_the_signature_follows_the_code_and_the_rmw(monkeypatch):
 
 
 def test_two_graphs_at_once_from_the_server(graph, server, tmp_path):
-    """`paper --jobs 2`: the first graph takes the ready handler, the second one made on the
-    spot; both runs recorded whole, on their own domains."""
+    """Two commands at once (two terminals; ``paper --jobs 2`` does the same): the first graph
+    takes the ready handler, the second one made on the spot; both are the same run as
+    offline, recorded whole, each on its own domain."""
     from graphutil import next_domains
+    from test_graph import assert_equal_runs, offline
 
-    out = tmp_path / "paper"
-    r = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
-                  "s42_fsmc_1ms", "--no-animation", "--jobs", "2",
-                  "--domain-id", str(next_domains(2)))
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "start without it" not in r.stderr
-    for run in ("s41_no_water", "s42_fsmc_1ms"):
-        meta = read_metadata(out / "bags" / run)
-        assert meta["custom_data"]["lost_messages_total"] == "0"
-        assert (out / "logs" / run / "processes").exists()
-    assert "Section 4.1" in (out / "report" / "metrics.md").read_text()
+    first = next_domains(2)
+    procs = []
+    for k in range(2):
+        (tmp_path / f"cli{k}.log").write_text("")
+        p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+                              "fsmc", "--params", PAPER, "--duration", "0.3", "--bag",
+                              str(tmp_path / f"bag{k}"), "--log-dir", str(tmp_path / f"logs{k}")],
+                             env=dict(graph.env, ROS_DOMAIN_ID=str(first + k)),
+                             start_new_session=True, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+        graph.procs.append(Proc(p, tmp_path / f"cli{k}.log"))
+        procs.append(p)
+    want = offline("fsmc", [PAPER], 0.3)
+    for k, p in enumerate(procs):
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, out + err
+        assert "start without it" not in err
+        # Forked by a handler of the server (the launcher notes those processes).
+        assert len((tmp_path / f"logs{k}" / "processes").read_text().split("\n")) >= 5
+        assert read_metadata(tmp_path / f"bag{k}")["custom_data"]["lost_messages_total"] == "0"
+        assert_equal_runs(read_run(tmp_path / f"bag{k}"), want)
+    assert server.popen.poll() is None
 
 
 def test_simulate_runs_in_the_server_with_the_same_output_and_exit_codes(graph, tmp_path):
