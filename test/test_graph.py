@@ -211,6 +211,7 @@ def test_the_recorder_marks_a_bag_with_two_sources_of_clock(graph, tmp_path):
 
     bag = tmp_path / "mixed"
     rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "discovery_period:=0.05",
+                     "-p", "stats_period:=0.1",
                      "-p", "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock']")
     probes = [graph.probe("one"), graph.probe("two")]
     pubs = [p.node.create_publisher(Clock, "/clock", DATA_QOS) for p in probes]
@@ -218,9 +219,14 @@ def test_the_recorder_marks_a_bag_with_two_sources_of_clock(graph, tmp_path):
     for k, pub in enumerate(pubs):
         pub.publish(Clock(clock=Time(sec=k)))
     probes[0].wait_ready("/recorder/ready")
-    # The recorder looks at the graph every 50 ms; its stats count what it has recorded.
+    # The recorder looks at the graph every 50 ms; its stats name a topic's sources once
+    # discovery has told it both (a node's name may come after its writer).
     from diagnostic_msgs.msg import DiagnosticStatus
-    probes[0].wait_for_messages("/recorder/stats", DiagnosticStatus)
+    stats = probes[0].received.setdefault("/recorder/stats", [])
+    probes[0].subscribe("/recorder/stats", DiagnosticStatus, latched=True)
+    assert probes[0].spin_until(lambda: any(
+        (kv.key, kv.value) == ("/clock sources", "/one, /two")
+        for st in stats for kv in st.values), 60), [list(st.values) for st in stats[-1:]]
     rec.signal(signal.SIGINT)
     assert rec.wait(60) == 0, rec.text()
     assert "WARNING: several publishers on /clock" in rec.text(), rec.text()

@@ -321,6 +321,8 @@ class RecorderNode(SchemaNode):
                      for t in self.topics.values()]
         st.values += [KeyValue(key=f"{t.name} lost", value=str(t.tracker.lost))
                       for t in self.topics.values()]
+        st.values += [KeyValue(key=f"{t.name} sources", value=", ".join(t.sources))
+                      for t in self.topics.values() if len(t.sources) > 1]
         st.values.append(KeyValue(key="waiting for a tick", value=str(len(self.pending))))
         self.stats_pub.publish(st)
 
@@ -333,6 +335,13 @@ class RecorderNode(SchemaNode):
             self.write(out)
         except NodeFinished as fin:     # the disk filled while draining
             print(f"[recorder] {fin}", file=sys.stderr, flush=True)
+        try:
+            # The writers' names as discovery knows them now: a name announced after the
+            # last look would otherwise stay unknown in metadata.yaml.
+            self.discover()
+        except Exception as exc:    # the graph is going away; the bag is closed regardless
+            print(f"[recorder] last look at the graph failed: {exc}", file=sys.stderr,
+                  flush=True)
         self.publish_stats()
         self.writer.custom_data.update(self.loss_report())
         self.writer.close()
