@@ -21,6 +21,8 @@ from uw_manipulator.metrics import summarize
 from conftest import REPO
 
 PAPER = str(REPO / "config" / "paper.yaml")
+# On one xdist worker (``--dist loadgroup``): the recorded run of the module fixture is made once.
+pytestmark = pytest.mark.xdist_group("bag")
 LOCKSTEP_TOPICS = ["/clock", "/joint_states", "/reference_trajectory",
                    "/effort_controller/commands", "/fsmc_controller/internals",
                    "/plant/torque_breakdown"]

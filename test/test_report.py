@@ -29,6 +29,10 @@ def synthetic_run(controller: str, lag: float) -> SimResult:
                      internals=internals, meta={"controller": controller, "dt": 1e-3})
 
 
+# On one xdist worker (``--dist loadgroup``): the module fixture's report is drawn once.
+pytestmark = pytest.mark.xdist_group("report")
+
+
 def synthetic_runs() -> dict:
     return {"s42_smc_1ms": synthetic_run("smc", 0.2), "s42_fsmc_1ms": synthetic_run("fsmc", 0.1)}
 
