@@ -6,7 +6,9 @@ into a directory of its own and chosen per run by ``PYTHONPATH``::
 
     git stash && .venv/bin/pip install -q --no-deps --target /tmp/ab_old . && git stash pop
     .venv/bin/pip install -q --no-deps --target /tmp/ab_new .
-    for d in /tmp/ab_old /tmp/ab_new; do PYTHONPATH=$d .venv/bin/python -m uw_manipulator.warmup; done
+    for d in /tmp/ab_old /tmp/ab_new; do
+        PYTHONPATH=$d .venv/bin/python -m uw_manipulator.warmup
+    done
     .venv/bin/python bench/ab_startup.py /tmp/ab_old /tmp/ab_new --repeat 10 [--no-bag]
 
 (the warm-up fills each copy's kernel cache: numba keys it by the source file's path).  The
@@ -92,7 +94,7 @@ def main(argv=None) -> int:
             print(f"pair {i + 1}: " + ", ".join(f"{Path(t).name} first step "
                                                 f"{res[t][-1]['first']:.2f} s"
                                                 for t in trees), flush=True)
-    print(f"\n| copy | first step (median / mean) | wall (median) | CPU (median / mean) |\n"
+    print("\n| copy | first step (median / mean) | wall (median) | CPU (median / mean) |\n"
           "|---|---|---|---|")
     for t in trees:
         f = [r["first"] for r in res[t]]
