@@ -77,7 +77,7 @@ def test_a_run_commands_heap_is_frozen_once_its_watcher_is_up():
             "before = gc.get_freeze_count()\n"
             "cli.Progress('run', 1.0, tty=False).monitor(0)(None)\n"
             "print(before, gc.get_freeze_count(), len(gc.get_objects()))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0, out.stderr
     before, frozen, tracked = map(int, out.stdout.split())

@@ -16,7 +16,7 @@ print(json.dumps(sorted(m for m in {heavy!r} if m in sys.modules)))
 
 
 def loaded_after(code: str) -> list[str]:
-    r = subprocess.run([sys.executable, "-c", PROBE.format(code=code, heavy=HEAVY)],
+    r = subprocess.run([sys.executable, "-P", "-c", PROBE.format(code=code, heavy=HEAVY)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -57,7 +57,7 @@ def test_warmup_loads_every_kernel_the_runs_call_without_rclpy():
             "print(json.dumps({n: len(getattr(K, n).signatures) for n in ("
             "'integrate', 'control_step', 'trajectory_eval', 'closed_loop', "
             "'torque_breakdown')}))")
-    r = subprocess.run([sys.executable, "-c", PROBE.format(code="import json\n" + code,
+    r = subprocess.run([sys.executable, "-P", "-c", PROBE.format(code="import json\n" + code,
                                                            heavy=HEAVY)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

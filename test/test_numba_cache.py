@@ -18,7 +18,7 @@ def cache_paths(env_extra, tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR",
                                                             "XDG_CACHE_HOME")}
     env.update(env_extra, HOME=str(tmp_path / "home"))
-    r = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-P", "-c", PROBE], env=env, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
     return [Path(p) for p in r.stdout.split()]

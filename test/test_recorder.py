@@ -158,7 +158,7 @@ def test_a_forced_loss_is_counted_and_reported(graph, tmp_path):
     bag = tmp_path / "burst"
     rec = graph.node("recorder", "-p", f"bag:={bag}", "-p", "discovery_period:=0.0",
                      "-p", "subscribe_at_start:=['/burst=std_msgs/msg/Float64MultiArray']")
-    burst = subprocess.Popen([sys.executable, "-c", BURST, str(n)], env=graph.env, text=True,
+    burst = subprocess.Popen([sys.executable, "-P", "-c", BURST, str(n)], env=graph.env, text=True,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                              start_new_session=True)
     try:

@@ -116,7 +116,7 @@ def test_figure_workers_end_whatever_handlers_the_parent_had(tmp_path):
     import sys
     from pathlib import Path
 
-    p = subprocess.Popen([sys.executable, "-c", HOSTILE_PARENT, str(tmp_path / "r"),
+    p = subprocess.Popen([sys.executable, "-P", "-c", HOSTILE_PARENT, str(tmp_path / "r"),
                           str(Path(__file__).parent)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:

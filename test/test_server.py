@@ -305,7 +305,7 @@ def test_a_waiting_process_stopped_before_its_request_exits_0(sig, delay):
     a stop is a clean exit 0, as in a node's own start-up imports."""
     code = ("import os\nfrom uw_manipulator.nodes import _server\nr, w = os.pipe()\n"
             "_server._waiting_node(r)\n")
-    p = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
+    p = subprocess.Popen([sys.executable, "-P", "-c", code], start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         import time

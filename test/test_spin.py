@@ -188,7 +188,7 @@ def test_signal_stop_interrupts_building_and_ends_spin():
 
     from graphutil import graph_env
 
-    r = subprocess.run([sys.executable, "-c", SIGNAL_SCRIPT], env=graph_env(next_domain()),
+    r = subprocess.run([sys.executable, "-P", "-c", SIGNAL_SCRIPT], env=graph_env(next_domain()),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()

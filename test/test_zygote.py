@@ -14,7 +14,7 @@ from graphutil import graph_env, next_domain
 
 def python(code: str, env=None) -> dict:
     """Run ``code`` in a fresh interpreter; the JSON object its last output line prints."""
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+    r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, env=env,
                        timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -32,9 +32,13 @@ def test_preload_freezes_what_it_loaded_and_leaves_the_collector_on():
 
 
 def test_a_forked_child_has_its_parents_objects_frozen():
-    got = python("import gc, json, os\n"
+    """... and garbage made before the fork is collected, not frozen for good."""
+    got = python("import gc, json, os, weakref\n"
                  "from uw_manipulator.nodes import _zygote\n"
                  "kept = [[i] for i in range(20000)]\n"       # 20,000 tracked lists
+                 "gc.disable()\n"                             # no collection but fork's own
+                 "class Cycle: pass\n"
+                 "c = Cycle(); c.me = c; dead = weakref.ref(c); del c\n"
                  "r, w = os.pipe()\n"
                  "pid = _zygote.fork()\n"
                  "if pid == 0:\n"
@@ -44,9 +48,10 @@ def test_a_forked_child_has_its_parents_objects_frozen():
                  "os.close(w)\n"
                  "child = json.loads(os.read(r, 1000))\n"
                  "os.waitpid(pid, 0)\n"
-                 "print(json.dumps(child))")
+                 "print(json.dumps(dict(child, collected=dead() is None)))")
     assert got["frozen"] > 20000
     assert got["tracked"] < 1000, got
+    assert got["collected"] is True
 
 
 SPIN_PROBE = """

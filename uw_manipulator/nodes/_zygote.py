@@ -226,8 +226,10 @@ def fork() -> int:
     A full collection in the child would otherwise walk every object inherited from the
     parent and write to its header, copying every page they lie in: 0.18-0.25 s in each node
     at its start (numba alone brings some 100,000 objects), against 0.07 s for the same
-    collection in a warm process.  Frozen objects are never collected, in the parent either;
-    what the parent holds at a fork lives as long as it does anyway."""
+    collection in a warm process.  Frozen objects are never collected, in the parent either,
+    so the garbage is collected first (cheap: it walks only what the last freeze left out; a
+    server forks for every graph and command it serves)."""
+    gc.collect()
     gc.freeze()
     return os.fork()
 

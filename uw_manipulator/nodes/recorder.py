@@ -126,12 +126,13 @@ class RecorderNode(SchemaNode):
             return topic in self.explicit or bool(self.include and self.include.search(topic))
         return True
 
-    def discover(self):
-        """Subscribe to new topics; note how many writers each recorded topic has."""
+    def discover(self, subscribe: bool = True):
+        """Subscribe to new topics (unless ``subscribe`` is false: the bag is closing); note
+        how many writers each recorded topic has, and their names."""
         me = (self.get_name(), self.get_namespace())
         for topic, types in self.get_topic_names_and_types():
             known = self.topics.get(topic)
-            if known is None and (not self.wanted(topic) or len(types) != 1):
+            if known is None and (not subscribe or not self.wanted(topic) or len(types) != 1):
                 continue
             infos = [i for i in self.get_publishers_info_by_topic(topic)
                      if (i.node_name, i.node_namespace) != me]
@@ -338,7 +339,7 @@ class RecorderNode(SchemaNode):
         try:
             # The writers' names as discovery knows them now: a name announced after the
             # last look would otherwise stay unknown in metadata.yaml.
-            self.discover()
+            self.discover(subscribe=False)
         except Exception as exc:    # the graph is going away; the bag is closed regardless
             print(f"[recorder] last look at the graph failed: {exc}", file=sys.stderr,
                   flush=True)
