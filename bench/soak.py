@@ -82,6 +82,8 @@ def main(argv=None) -> int:
                   f"{r['first_step'] or float('nan'):5.2f} s, exit {r['exit']:6.2f} s"
                   f" ({stop if stop is not None else float('nan'):4.2f} s after the last "
                   f"step), states {r['states']}, in bag {r['states_in_bag']}, lost {lost}"
+                  + (f", SIGINT at {r['interrupted_at']:.2f} s"
+                     if r.get("interrupted_at") is not None else "")
                   + ("" if r["ok"] else f"  FAILED {r['stderr'][-300:]!r}"), flush=True)
     watch.close()
     runs = [r for r in rows if r["kind"] == "run"]

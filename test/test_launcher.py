@@ -1,6 +1,7 @@
 """The launcher: node processes forked from a warm zygote, their exit codes, the stop order."""
 
 import signal
+import time
 
 from uw_manipulator import names
 from graphutil import next_domain
@@ -83,4 +84,35 @@ def test_nodes_run_the_package_the_command_runs_not_one_in_the_working_directory
     out = run_graph("smc", [str(REPO / "config" / "paper.yaml")], tmp_path / "run",
                     duration=0.05, domain_id=next_domain())
     assert out.code == 0, out.message
+    assert all(c == 0 for c in out.codes.values()), out.codes
+
+
+def test_an_interrupted_run_stops_its_nodes_before_its_watcher_leaves(tmp_path):
+    """Ctrl-C while the graph steps: the nodes get their SIGINT first, the watcher closes once
+    they are gone (its close waits up to 2 s for that; in the other order every interrupted
+    run stepped on through that wait)."""
+    import threading
+
+    from conftest import REPO
+    from uw_manipulator.launcher import run_graph
+
+    stop = threading.Event()
+    seen = {}
+
+    class Watcher:
+        def __init__(self, graph):
+            self.graph = graph
+
+        def spin_once(self, dt):
+            if (self.graph.run_dir / "plant.log").read_text().count("stepping"):
+                stop.set()                  # the plant steps: interrupt, as Ctrl-C does
+            time.sleep(dt)
+
+        def close(self):
+            seen["running at close"] = [p.name for p in self.graph.running()]
+
+    out = run_graph("smc", [str(REPO / "config" / "paper.yaml")], tmp_path / "run",
+                    duration=0.0, domain_id=next_domain(), monitor=Watcher, stop=stop)
+    assert out.code == 130, out.message
+    assert seen == {"running at close": []}
     assert all(c == 0 for c in out.codes.values()), out.codes
