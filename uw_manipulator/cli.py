@@ -110,9 +110,12 @@ class Progress:
 
             from uw_manipulator.nodes.monitor import RunMonitor
             watcher = RunMonitor(self.on_stats, domain_id, namespace)
-            # What this command has made so far (imports, the watcher's rclpy) lives as long
-            # as it does: frozen, the full collection as a run ends (35 ms) does not walk it.
-            gc.freeze()
+            if not gc.get_freeze_count():
+                # The imports and the watcher's rclpy live as long as this command: frozen
+                # (once: later runs' objects must stay collectable), the full collection as
+                # a run ends (35 ms) does not walk them.
+                gc.collect()
+                gc.freeze()
             return watcher
         return make
 

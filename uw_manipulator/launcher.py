@@ -604,10 +604,12 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
             # The nodes before the watcher: its close waits (up to 2 s) for them to be gone,
             # and an interrupted or failed graph is still running here (a Ctrl-C while the
             # graph stepped used to reach the nodes only after that wait).
-            codes = (graph.stop(stop_timeout, INSIST_AFTER_S if failed else None)
-                     if graph.running() else graph.codes())
-            if watcher is not None:
-                watcher.close()
+            try:
+                codes = (graph.stop(stop_timeout, INSIST_AFTER_S if failed else None)
+                         if graph.running() else graph.codes())
+            finally:
+                if watcher is not None:
+                    watcher.close()
     if graph.zygote is not None:
         graph.reap_zygote()
     bad = {n: c for n, c in codes.items() if c != 0}

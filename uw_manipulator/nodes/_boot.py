@@ -131,8 +131,11 @@ def run(exe: str, argv: list[str]) -> int:
         # Off until the node is built (run_node freezes what start-up made, then turns it on):
         # collections during rclpy's imports and the node's construction find nothing to free.
         gc.disable()
-        module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
-        code = module.main(args=[exe, *argv])
+        try:
+            module = importlib.import_module(f"uw_manipulator.nodes.{exe}")
+            code = module.main(args=[exe, *argv])
+        finally:
+            gc.enable()                 # however the start ended (run_node has, normally)
     except SystemExit as exc:          # a stop signal during the imports (_stop)
         code = exit_code(exc)
     except Exception:

@@ -509,6 +509,7 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         traceback.print_exc()
         code = 1
     finally:
+        gc.enable()                     # also when the node's start ended in an error
         if node is not None:
             code = _teardown(node, loop, code, stop, signalled)
         rclpy.try_shutdown()

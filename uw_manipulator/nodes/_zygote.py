@@ -54,8 +54,10 @@ def preload() -> None:
     the start-up); numpy, numba and the kernels, the bulk, come from here.
 
     The garbage collector is off meanwhile and what it made is frozen before it is on again:
-    all of it lives as long as the process, and collections during these imports only walked
-    it (about 0.1 s), as the first one after them would have (every object still young)."""
+    nearly all of it lives as long as the process, and collections during these imports cost
+    about 0.1 s, as the first one after them would have (every object still young).  The few
+    cycles they would have freed (about 1,100 objects) stay, frozen with the rest: a full
+    collection to find them costs as much again."""
     gc.disable()
     try:
         _preload()
