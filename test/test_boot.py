@@ -36,9 +36,13 @@ def _importing(monkeypatch, convert):
 
 @pytest.mark.parametrize("convert", [False, True])
 def test_a_stop_during_the_imports_is_exit_0(boot, monkeypatch, convert):
+    """... with the garbage collector on again (it is off during a node's imports)."""
+    import gc
+
     _importing(monkeypatch, convert)
     _boot.run("plant", [])
     assert boot == [0]
+    assert gc.isenabled()
 
 
 def test_an_import_error_without_a_stop_is_raised(boot, monkeypatch):
