@@ -118,17 +118,21 @@ def test_a_node_lowers_its_priority_by_nice_once_up(graph, tmp_path, exe):
         """Niceness of each thread (Linux: per thread; Fast DDS's as well as the main one)."""
         task = f"/proc/{p.popen.pid}/task"
         out = {}
-        for t in os.listdir(task):
+        for t in (os.listdir(task) if os.path.isdir(task) else []):
             try:
                 out[t] = os.getpriority(os.PRIO_PROCESS, int(t))
             except ProcessLookupError:
                 pass                      # ended meanwhile
         return out
 
+    def lowered():
+        # Thread by thread: the node sets them one after the other (a loaded machine can
+        # preempt it in between), so wait for all of them rather than for the main thread.
+        seen = threads()
+        return len(seen) > 3 and set(seen.values()) == {base + 7}
+
     assert wait_until(lambda: p.popen.poll() is None and p.popen.pid is not None
-                      and os.getpriority(os.PRIO_PROCESS, p.popen.pid) == base + 7, 60), p.text()
-    seen = threads()
-    assert len(seen) > 3 and set(seen.values()) == {base + 7}, (seen, p.text())
+                      and lowered(), 60), (threads() if p.popen.pid else None, p.text())
     assert p.popen.poll() is None
 
 
