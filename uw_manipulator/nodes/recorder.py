@@ -295,6 +295,10 @@ class RecorderNode(SchemaNode):
         raise NodeFinished(0)
 
     # -- reporting --------------------------------------------------------------------------
+    def mixed_topics(self) -> list:
+        """The recorded topics written by more than one node (another graph on the domain)."""
+        return [t for t in self.topics.values() if len(t.sources) > 1]
+
     def loss_report(self) -> dict:
         """metadata.yaml custom data: lost messages per topic, and topics with several sources."""
         lost = {t.name: t.tracker.lost for t in self.topics.values()}
@@ -306,7 +310,7 @@ class RecorderNode(SchemaNode):
             # Sent before the first one that reached us: before we matched the writer, or
             # lost at once; rosbag2 would not have them either.
             out["missed_before_first"] = json.dumps(early, sort_keys=True)
-        mixed = {t.name: t.sources for t in self.topics.values() if len(t.sources) > 1}
+        mixed = {t.name: t.sources for t in self.mixed_topics()}
         if mixed:
             out["mixed_sources"] = json.dumps(mixed, sort_keys=True)
         return out
@@ -314,7 +318,7 @@ class RecorderNode(SchemaNode):
     def publish_stats(self):
         st = DiagnosticStatus(name="recorder", hardware_id="uw_manipulator")
         total_lost = sum(t.tracker.lost for t in self.topics.values())
-        mixed = any(len(t.sources) > 1 for t in self.topics.values())
+        mixed = self.mixed_topics()
         st.level = DiagnosticStatus.WARN if (total_lost or mixed) else DiagnosticStatus.OK
         st.message = f"{sum(t.info.count for t in self.topics.values())} messages, " \
                      f"{total_lost} lost"
@@ -323,7 +327,7 @@ class RecorderNode(SchemaNode):
         st.values += [KeyValue(key=f"{t.name} lost", value=str(t.tracker.lost))
                       for t in self.topics.values()]
         st.values += [KeyValue(key=f"{t.name} sources", value=", ".join(t.sources))
-                      for t in self.topics.values() if len(t.sources) > 1]
+                      for t in mixed]
         st.values.append(KeyValue(key="waiting for a tick", value=str(len(self.pending))))
         self.stats_pub.publish(st)
 
@@ -352,7 +356,7 @@ class RecorderNode(SchemaNode):
         counts = ", ".join(f"{t.name}: {t.info.count}" + (f" ({t.tracker.lost} lost)"
                                                            if t.tracker.lost else "")
                            for t in topics)
-        mixed = [t.name for t in topics if len(t.sources) > 1]
+        mixed = [t.name for t in self.mixed_topics()]
         warn = (f"; WARNING: several publishers on {', '.join(mixed)} (another graph on this "
                 "ROS domain?)") if mixed else ""
         print(f"[recorder] bag {self.writer.path} closed: {total} messages, {lost} lost; "
