@@ -106,6 +106,32 @@ def test_timers_fire_and_a_timer_destroyed_in_a_callback_stops(ctx):
     node.destroy_node()
 
 
+def test_a_callback_that_feeds_itself_does_not_starve_the_timers(ctx):
+    """Each message brings two more (as a lockstep plant fed by two controllers does): a wait
+    takes at most the history's depth, so the timer still runs and can stop it."""
+    node = rclpy.create_node("spin_feed", context=ctx)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(Int32, "/feed", qos)
+    taken = []
+
+    def on_msg(m):
+        taken.append(m.data)
+        pub.publish(Int32(data=m.data + 1))
+        pub.publish(Int32(data=m.data + 1))
+    node.create_subscription(Int32, "/feed", on_msg, qos)
+    fired = []
+    node.create_timer(0.001, lambda: fired.append(len(taken)))
+    loop = WaitLoop(node)
+    assert spin_until(loop, lambda: pub.get_subscription_count() == 1)
+    fired.clear()
+    pub.publish(Int32(data=0))
+    assert spin_until(loop, lambda: len(fired) >= 3 and fired[-1] > fired[0] > 0)
+    # Between two timer calls at most a few waits' worth (10 each), never a runaway burst.
+    assert max(b - a for a, b in zip(fired, fired[1:])) <= 200, fired
+    loop.destroy()
+    node.destroy_node()
+
+
 def test_parameter_service_answers_a_client(ctx):
     """Services are served (on the loop's slower 'cold' cadence) like under rclpy.spin."""
     node = rclpy.create_node("spin_srv", context=ctx)

@@ -5,7 +5,8 @@ managers and task objects, for every callback it runs.  On this project's 2-core
 costs a few hundred µs per message, more than the DDS hop itself, and in lockstep every step
 crosses three processes, so the executor set the real-time factor.  :class:`WaitLoop` keeps the
 same semantics for what our nodes use (subscriptions, timers, services, guard conditions,
-waitables such as QoS event handlers; one take per ready entity per wait, timers first) and
+waitables such as QoS event handlers; timers first, then each ready subscription's messages, at
+most its history depth per wait) and
 never holds an entity's handle while a user callback runs.
 
 :class:`SignalStop` replaces rclpy's signal handling.  rclpy's handler thread triggers the
@@ -26,6 +27,7 @@ import time
 from rclpy.exceptions import InvalidHandle
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import HistoryPolicy
 from rclpy.subscription import Subscription
 
 #: Upper bound on one wait (ns): the loop re-checks the context at least this often.
@@ -73,6 +75,19 @@ def take_all(sub, limit: int = 100_000) -> int:
             callback(*taken)
         n += 1
     return n
+
+
+def burst_limit(sub) -> int:
+    """How many messages one wait takes from ``sub``: at most what its history holds.
+
+    More than that arrived during the burst itself, and a callback that makes its own input
+    (a lockstep plant fed by two controllers: every command sends a state, every state brings
+    two commands) would otherwise keep the loop in one burst and starve the timers, among them
+    the watchdog that stops such a graph."""
+    qos = sub.qos_profile
+    if qos.history == HistoryPolicy.KEEP_LAST and qos.depth > 0:
+        return qos.depth
+    return 100_000
 
 
 def _serve(srv) -> int:
@@ -210,7 +225,7 @@ class WaitLoop:
                                         len(timers) + n_timers, n_clients,
                                         len(services) + n_services, n_events,
                                         self.context.handle)
-        self._subs = {s.handle.pointer: s for s in subs}
+        self._subs = {s.handle.pointer: (s, burst_limit(s)) for s in subs}
         self._timers = {t.handle.pointer: t for t in timers}
         self._services = {s.handle.pointer: s for s in services}
         self._guards = {g.handle.pointer: g for g in guards}
@@ -275,10 +290,9 @@ class WaitLoop:
                 continue               # destroyed by an earlier callback of this round
             tmr.callback()
         for ptr in ready_s:
-            sub = self._subs.get(ptr)
-            if sub is None:
-                continue
-            take_all(sub)
+            entry = self._subs.get(ptr)
+            if entry is not None:
+                take_all(*entry)
         for ptr in ready_v:
             srv = self._services.get(ptr)
             if srv is not None:
