@@ -212,33 +212,46 @@ def test_rerun_logs_every_message_at_the_same_time(graph, recorded, tmp_path):
 
 
 def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
-    """The recorder is frozen (SIGSTOP) from the first step and thawed once the plant has
-    announced the end of the run: the nodes wait for its acknowledgements before they exit,
-    the recorder records its backlog, and every node still exits 0 by itself."""
+    """The recorder is frozen (SIGSTOP) from the first steps of a run longer than the DDS
+    histories (1,500 steps, depth 1,000): the plant holds its state once it is
+    ``max_recorder_lag`` (200) steps ahead of what the recorder has taken, says so on
+    /diagnostics, and steps on once the recorder, thawed, has caught up; every message of the
+    run is recorded and every node exits 0 by itself."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool
 
     from test_graph import hand_made_graph
 
     bag = tmp_path / "lag"
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
-    # The plant waits for the probe too (controller, recorder, probe): a 0.3 s run may be over
-    # before a late subscriber is matched.
-    procs = hand_made_graph(graph, tmp_path, duration=0.3, bag=bag,
+    # The plant waits for the probe too (controller, recorder, probe).
+    procs = hand_made_graph(graph, tmp_path, duration=1.5, bag=bag,
                             plant_params={"startup_subscribers": 3})
     probe.wait_for_messages("/joint_states", JointState)
     procs["recorder"].signal(signal.SIGSTOP)
+
+    def held(arr):
+        return any(st.name == "plant: recorder" and "waits for the recorder" in st.message
+                   for st in arr.status)
     try:
-        probe.wait_for_messages("/plant/finished", Bool, latched=True)
+        probe.subscribe("/diagnostics", DiagnosticArray)
+        assert probe.spin_until(lambda: any(map(held, probe.received["/diagnostics"])), 60), \
+            procs["plant"].text()
+        probe.drain()
+        # Held after at most max_recorder_lag steps past the last tick reported before the
+        # freeze (which came after a few steps at most), whatever the machine's speed.
+        states = len(probe.received["/joint_states"])
+        assert states <= 200 + 50, states
     finally:
         procs["recorder"].signal(signal.SIGCONT)
     for name, p in procs.items():
-        assert p.wait(60) == 0, f"{name}: {p.text()}"
+        assert p.wait(120) == 0, f"{name}: {p.text()}"
+    assert "waits for the recorder" in procs["plant"].text()
     counts = {}
     for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
         counts[topic] = counts.get(topic, 0) + 1
-    assert counts == {t: expected_count(t, 300) for t in LOCKSTEP_TOPICS}
+    assert counts == {t: expected_count(t, 1500) for t in LOCKSTEP_TOPICS}
     # Nothing of the steps is lost.  A latched status topic (KEEP_LAST(1): ~/stats) may lose
     # a superseded sample while the recorder is frozen, and is counted so (seen once under load).
     lost = json.loads(read_metadata(bag)["custom_data"]["lost_messages"])

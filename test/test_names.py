@@ -38,6 +38,11 @@ def test_resolve():
     assert names.resolve("~/stats", "/", "plant") == "/plant/stats"
 
 
+def test_beside_names_a_private_topic_of_the_same_node():
+    assert names.beside("/arm1/recorder/ready", names.RECORDED) == "/arm1/recorder/recorded"
+    assert names.beside("/recorder/ready/", names.RECORDED) == "/recorder/recorded"
+
+
 def test_no_other_module_spells_the_contract_topics():
     """The topic names live in names.py; the package's other modules read them from there."""
     spelled = []

@@ -66,6 +66,10 @@ FINISHED = "~/finished"
 INTERNALS = "~/internals"
 #: Latched std_msgs/Bool of every node taking part in the start-up handshake.
 READY = "~/ready"
+#: Latched rosgraph_msgs/Clock of the recorder: the latest /clock tick it has taken (what was sent
+#: before it is out of the DDS histories, written or held for its log time).  A lockstep plant
+#: that waits for a recorder keeps within ``max_recorder_lag`` steps of it.
+RECORDED = "~/recorded"
 #: diagnostic_msgs/DiagnosticArray, the ROS convention (relative: it follows a namespace):
 #: a controller reports there when it holds a state without a reference.
 DIAGNOSTICS = "diagnostics"
@@ -113,6 +117,12 @@ def plant_finished_relative() -> str:
 def ready_topic(node: str, namespace: str = "/") -> str:
     """The latched readiness flag of ``node``."""
     return resolve(READY, namespace, node)
+
+
+def beside(topic: str, private: str) -> str:
+    """The private topic ``private`` (``~/name``) of the node whose private topic ``topic`` is:
+    ``beside('/arm1/recorder/ready', RECORDED) == '/arm1/recorder/recorded'``."""
+    return topic.rstrip("/").rsplit("/", 1)[0] + "/" + private[2:]
 
 
 def graph_topics(controller: str, namespace: str = "/") -> list[tuple[str, str]]:

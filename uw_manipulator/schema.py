@@ -179,6 +179,10 @@ PLANT = [
     Param("wait_for", [""], "lockstep: latched std_msgs/Bool ready topics (published by the "
           "trajectory, controller and recorder nodes as ~/ready) to wait for before the "
           "first step; [''] waits only for the graph to look complete"),
+    Param("max_recorder_lag", 200, "lockstep, with a recorder in wait_for: hold the next state "
+          "while it is more than this many steps ahead of the last tick the recorder has taken "
+          "(its ~/recorded), so that a recorder short of CPU never loses a message to a full "
+          "history (depth 1000); 0: never hold", "", 0, 900),
     Param("initial_position", [0.0, 0.0], "initial joint angles", "rad", -100, 100, length=2),
     Param("initial_velocity", [0.0, 0.0], "initial joint rates", "rad/s", -1e4, 1e4, length=2),
     *_arm_params(""),
@@ -320,6 +324,9 @@ RECORDER = [
           "s", 0, 1),
     Param("stats_period", 1.0, "wall time between two ~/stats publications (messages and "
           "losses per topic); 0: only at the end", "s", 0, 3600),
+    Param("progress_period", 0.01, "shortest wall time between two ~/recorded publications "
+          "(the latest /clock tick taken, which a lockstep plant keeps within max_recorder_lag "
+          "steps of); 0: after every take that brought a tick", "s", 0, 1),
     _nice(19),
     _STOP_WITH_PLANT,
     Param("finish_timeout", 5.0, "after plant/finished, longest wait for the other publishers "

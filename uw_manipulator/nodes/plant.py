@@ -46,6 +46,9 @@ STARTUP_POLL_S = 0.01
 STARTUP_REPORT_S = 2.0
 STARTUP_REPORT_POLL_S = 0.5
 WATCH_S = 0.05
+#: A state held for the recorder this long is reported on /diagnostics (wall s); holding it
+#: longer than ``command_timeout`` ends the run (the recorder no longer takes anything).
+HOLD_REPORT_S = 0.5
 
 
 def breakdown_msg(rows) -> Float64MultiArray:
@@ -112,8 +115,23 @@ class PlantNode(SchemaNode):
         # only its readers' side of each match, and the graph view may not show it yet, so
         # each output must have matched it too (a /clock tick the trajectory never saw, or a
         # first breakdown missing from the bag, otherwise).
-        self.recorders = sum(1 for t in self.pending_ready
-                             if t.rstrip("/").split("/")[-2:-1] == [names.RECORDER])
+        recorder_flags = [t for t in self.pending_ready
+                          if t.rstrip("/").split("/")[-2:-1] == [names.RECORDER]]
+        self.recorders = len(recorder_flags)
+        # Back-pressure: the latest tick each recorder has taken (its ~/recorded, -1 before
+        # the first); a state more than max_recorder_lag steps ahead of the slowest waits.
+        lag = v["max_recorder_lag"]
+        self.max_lag_ns = lag * self.stepper.dt_ns if self.lockstep and lag > 0 else None
+        self.recorded_ns: dict[str, int] = {}
+        self.held_since: float | None = None
+        self.hold_reported = False
+        if self.max_lag_ns is not None:
+            for flag in recorder_flags:
+                topic = names.beside(flag, names.RECORDED)
+                self.recorded_ns[topic] = -1
+                self.create_subscription(Clock, topic,
+                                         lambda m, t=topic: self.on_recorded(t, m),
+                                         LATCHED_QOS, raw=True)
         for topic in self.pending_ready:
             self.create_subscription(Bool, topic, lambda m, t=topic: self.on_ready(t, m),
                                      LATCHED_QOS)
@@ -211,6 +229,8 @@ class PlantNode(SchemaNode):
             if n_pub > 1:
                 raise NodeFinished(1, f"error: {n_pub} publishers on {self.cmd_sub.topic_name}; "
                                       "lockstep needs exactly one controller")
+            if self.held_since is not None:
+                self.check_hold(now)
             if self.waiting and now - self.t_sent > self.values["command_timeout"]:
                 raise NodeFinished(
                     1, f"error: no command for the state at t={self.stepper.t:.6f} s (step "
@@ -369,7 +389,41 @@ class PlantNode(SchemaNode):
                                   f"({self.stepper.x.tolist()})")
         if self.n_steps is not None and self.stepper.k >= self.n_steps:
             self.finish()
+        if self.recorded_ns and self.recorder_behind():
+            self.held_since = time.monotonic()      # on_recorded sends it
+            return
         self.publish_state()
+
+    def recorder_behind(self) -> bool:
+        """Whether the next state is more than ``max_recorder_lag`` steps ahead of the last
+        tick the slowest recorder has taken."""
+        return self.stepper.t_ns - min(self.recorded_ns.values()) > self.max_lag_ns
+
+    def on_recorded(self, topic: str, data: bytes):
+        tick = cdr_stamp_ns(data)
+        if tick is None:
+            return
+        self.recorded_ns[topic] = tick
+        if self.held_since is not None and not self.recorder_behind():
+            self.held_since = None
+            if self.hold_reported:
+                self.hold_reported = False
+                self.report_status(self.diag_pub, "recorder", DiagnosticStatus.OK,
+                                   "the recorder caught up; stepping")
+            self.publish_state()
+
+    def check_hold(self, now: float) -> None:
+        """Report a state held for the recorder, and fail when it has been held too long."""
+        held = now - self.held_since
+        behind = (self.stepper.t_ns - min(self.recorded_ns.values())) // self.stepper.dt_ns
+        what = (f"the state at t={self.stepper.t:.6f} s waits for the recorder, {behind} steps "
+                f"behind (max_recorder_lag={self.values['max_recorder_lag']})")
+        if held > self.values["command_timeout"]:
+            raise NodeFinished(1, f"error: {what} for more than command_timeout="
+                                  f"{self.values['command_timeout']} s")
+        if held >= HOLD_REPORT_S and not self.hold_reported:
+            self.hold_reported = True
+            self.report_status(self.diag_pub, "recorder", DiagnosticStatus.WARN, what)
 
     def finish(self):
         """The run reached ``duration``: final statistics, then the latched announcement on

@@ -10,7 +10,9 @@ The log time of a message is the simulation time at which it was sent (the lates
 sent before it, :class:`~uw_manipulator.bag.logtime.LogClock`), the same on every rerun of a
 lockstep study; a message waits in memory until a later tick makes that time final.  Gaps in the
 writers' sequence numbers are counted as lost messages (:mod:`uw_manipulator.bag.loss`) and
-reported on ``~/stats``, in the last log line and in ``metadata.yaml``.
+reported on ``~/stats``, in the last log line and in ``metadata.yaml``.  ``~/recorded`` says
+which tick it has taken: a lockstep plant that waits for it holds its next state while it is
+``max_recorder_lag`` steps ahead, so a recorder short of CPU falls behind but loses nothing.
 
 The recorder ends by itself once the plant announces the end of its run (``plant/finished``)
 and the other publishers of the recorded topics have left (each leaves once it has our
@@ -29,6 +31,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
 from uw_manipulator import names
 from uw_manipulator.bag import BagError
@@ -37,7 +40,7 @@ from uw_manipulator.bag.loss import SequenceTracker
 from uw_manipulator.bag.schema import qos_yaml
 from uw_manipulator.bag.writer import BagWriter
 from uw_manipulator.nodes._common import (LATCHED_QOS, NodeFinished, SchemaNode, StartupError,
-                                          name_unknown, publisher_node, run_node)
+                                          encoder, name_unknown, publisher_node, run_node)
 from uw_manipulator.nodes._spin import take_all
 from uw_manipulator.simtime import set_stamp
 
@@ -108,6 +111,11 @@ class RecorderNode(SchemaNode):
             self.signal_ready_when_connected(self.ready_subs,
                                              f"{len(self.ready_subs)} topics have publishers")
         self.stats_pub = self.create_publisher(DiagnosticStatus, names.STATS, LATCHED_QOS)
+        # The latest tick taken, for a lockstep plant's back-pressure (max_recorder_lag).
+        self.recorded_pub = self.create_publisher(Clock, names.RECORDED, LATCHED_QOS)
+        self._recorded_bytes = encoder(Clock())
+        self.recorded_sent = -1
+        self.next_recorded = 0.0
         self.follow_plant(self.on_plant_finished)
         self.discover()
         if v["discovery_period"] > 0:
@@ -188,6 +196,8 @@ class RecorderNode(SchemaNode):
         if self.inbox:
             self.record(self.inbox)
             self.inbox.clear()
+        if self.sim_ns != self.recorded_sent and self.log_clock.last_source_ns is not None:
+            self.publish_recorded()
         if self.finishing_since is not None:
             self.maybe_finish()
         if self.batch_period > 0:
@@ -243,6 +253,15 @@ class RecorderNode(SchemaNode):
                 sent = node_now
             out.append((entry.info, data, log_clock.log_time(sent, stamp), src))
         return keep
+
+    def publish_recorded(self, now: float | None = None) -> None:
+        """Say which tick we have taken (on ``~/recorded``), at most every ``progress_period``."""
+        now = time.monotonic() if now is None else now
+        if now < self.next_recorded:
+            return
+        self.next_recorded = now + self.values["progress_period"]
+        self.recorded_sent = self.sim_ns
+        self.recorded_pub.publish(self._recorded_bytes.write(self.sim_ns))
 
     def write(self, out) -> None:
         try:
