@@ -74,3 +74,36 @@ def test_a_node_freezes_what_its_start_up_made_before_it_spins():
     assert got["enabled"] is True
     assert got["frozen"] > 20000          # rclpy, the messages, the node and its entities
     assert got["tracked"] < 2000, got
+
+
+EARLY_PROBE = """
+import json, os, sys
+from uw_manipulator.nodes import _zygote
+
+seen = []
+
+def fork_child(req, close=()):
+    # Stands in for the fork: which node, and whether numba was loaded by then.
+    seen.append([req['exe'], 'numba' in sys.modules])
+    return 2**22 + len(seen)        # no such child: the zygote's reaping ends at once
+
+_zygote.fork_child = fork_child
+r, w = os.pipe()
+for exe in ('plant', 'trajectory', 'fsmc_controller', 'recorder'):
+    req = {'name': exe, 'exe': exe, 'argv': [], 'log': os.devnull}
+    os.write(w, (json.dumps(req) + '\\n').encode())
+os.close(w)
+os.dup2(r, 0)
+sys.stdin = open(0)
+code = _zygote.main()
+print(json.dumps({'code': code, 'seen': seen}))
+"""
+
+
+def test_the_recorder_is_forked_before_the_numerics_are_loaded():
+    """Requested last, as the launcher does, it still starts first: its participant is made
+    while the zygote loads numba and the kernels; the others start once those are loaded."""
+    got = python(EARLY_PROBE)
+    assert got["code"] == 0
+    assert got["seen"] == [["recorder", False], ["plant", True], ["trajectory", True],
+                           ["fsmc_controller", True]]

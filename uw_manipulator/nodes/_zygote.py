@@ -7,10 +7,11 @@ one child per node; each child is a process of its own (its own pid, DDS partici
 and exit code) that runs exactly what ``python -m uw_manipulator.nodes._boot EXE`` runs.
 
 It talks to the launcher (:mod:`uw_manipulator.launcher`) over its standard streams, one JSON
-object per line.  In, per node, forked as it comes: ``{"name": ..., "exe": ..., "argv": [...],
-"log": ...}``, optionally with ``"env"`` (variables set in the child) and ``"session": true``
-(a process group of its own); end of file when there are no more.  Out: ``{"started": name,
-"pid": pid}``, ``{"exited": name, "code": code}`` (code as ``subprocess.Popen.returncode``:
+object per line.  In, per node: ``{"name": ..., "exe": ..., "argv": [...], "log": ...}``,
+optionally with ``"env"`` (variables set in the child) and ``"session": true`` (a process group
+of its own); end of file when there are no more.  Each is forked once the preload is done, a
+node without numerics (:data:`EARLY_EXES`) already after its first part.  Out: ``{"started":
+name, "pid": pid}``, ``{"exited": name, "code": code}`` (code as ``subprocess.Popen.returncode``:
 negative for a signal), and ``{"error": text}`` if preloading failed.  It ignores SIGINT (a stop
 is for the nodes; it leaves once they all have, after end of file) and ends with SIGTERM, which
 its children then get too.
@@ -29,6 +30,8 @@ import signal
 import sys
 import time
 
+from uw_manipulator import names
+
 
 def set_parent_death_signal(sig: int) -> None:
     """Have the kernel send ``sig`` to this process when its parent dies (Linux; 0: never)."""
@@ -45,8 +48,9 @@ def die_with_parent() -> None:
     set_parent_death_signal(signal.SIGTERM)
 
 
-def preload() -> None:
-    """Import the numerical core and load every kernel the nodes call, once.
+def preload(parts=None) -> None:
+    """Import the numerical core and load every kernel the nodes call, once (``parts``: the
+    preload functions to run, by default all of :data:`PRELOAD`).
 
     Not rclpy: loading it loads Fast DDS, whose static state (among it the process id its
     participants' GUIDs are made from) would then be the zygote's in every child, and peers
@@ -60,17 +64,27 @@ def preload() -> None:
     collection to find them costs as much again."""
     gc.disable()
     try:
-        _preload()
+        for part in PRELOAD if parts is None else parts:
+            part()
+        warm_inspect_cache()
+        if any("fastrtps" in line for line in open("/proc/self/maps")):
+            raise RuntimeError("Fast DDS was loaded before the fork")
     finally:
         gc.freeze()
         gc.enable()
 
 
-def _preload() -> None:
+def preload_light() -> None:
+    """What the nodes without numerics (:data:`EARLY_EXES`) import, numpy among it."""
     import yaml  # noqa: F401
 
-    from uw_manipulator import config, schema
+    from uw_manipulator import schema, serialized, simtime  # noqa: F401
     from uw_manipulator.bag import logtime, loss, writer  # noqa: F401  (the recorder's)
+
+
+def preload_numerics() -> None:
+    """numba, the core and every kernel, each called once (numba's first dispatch)."""
+    from uw_manipulator import config, schema
     from uw_manipulator.simulator import PlantStepper
 
     model = config.build_plant(schema.node_params({}, "plant"))
@@ -78,9 +92,15 @@ def _preload() -> None:
     model.torque_breakdown((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
     config.build_controller("fsmc", schema.node_params({}, "fsmc_controller")).warm_up()
     config.build_trajectory(schema.node_params({}, "trajectory")).evaluate(0.0)
-    warm_inspect_cache()
-    if any("fastrtps" in line for line in open("/proc/self/maps")):
-        raise RuntimeError("Fast DDS was loaded before the fork")
+
+
+#: The preload, in order.
+PRELOAD = (preload_light, preload_numerics)
+
+#: Nodes that load no numerics (``test_imports``): the zygote forks them once the light part of
+#: the preload is done, so that their rclpy import and DDS participant take the core that the
+#: rest of the preload (single-threaded, about 1 s) leaves idle.
+EARLY_EXES = frozenset({names.RECORDER, names.PLAYER})
 
 
 def warm_inspect_cache() -> None:
@@ -145,6 +165,10 @@ class Requests:
         self.fd, self.emit, self.fork = fd, emit_fn, fork
         self.eof_ends_nodes = eof_ends_nodes
         self.running: dict[int, str] = {}
+        #: While set, requests for which ``defer(request)`` holds wait in :attr:`deferred`
+        #: until :meth:`release`.
+        self.defer = None
+        self.deferred: list[dict] = []
         self.open = True
         self.done = False
         self._pending = b""
@@ -171,12 +195,23 @@ class Requests:
             req = json.loads(line)
             if req.get("done"):
                 self.done = True
-                continue
-            sys.stdout.flush()
-            sys.stderr.flush()
-            pid = self.fork(req)
-            self.running[pid] = req["name"]
-            self.emit({"started": req["name"], "pid": pid})
+            elif self.defer is not None and self.defer(req):
+                self.deferred.append(req)
+            else:
+                self.start(req)
+
+    def start(self, req: dict) -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = self.fork(req)
+        self.running[pid] = req["name"]
+        self.emit({"started": req["name"], "pid": pid})
+
+    def release(self) -> None:
+        """Start the deferred requests, in the order they came, and defer no more."""
+        self.defer = None
+        while self.deferred:
+            self.start(self.deferred.pop(0))
 
     def end_nodes(self) -> None:
         """The launcher is gone while nodes run: end them as its death would have (SIGTERM)."""
@@ -251,13 +286,22 @@ def fork_child(request: dict, close=()) -> int:
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
+    stdin = sys.stdin.buffer.raw if hasattr(sys.stdin.buffer, "raw") else sys.stdin.buffer
+    requests = Requests(stdin.fileno(), emit, fork_child)
+    requests.defer = lambda req: req.get("exe") not in EARLY_EXES
     try:
-        preload()
+        preload(PRELOAD[:1])
+        requests.take(0.0)          # what the launcher has sent by now: the early nodes start
+        preload(PRELOAD[1:])
     except Exception as exc:
         emit({"error": f"preloading the nodes failed: {exc!r}"})
+        requests.end_nodes()
+        requests.deferred.clear()
+        requests.open = False
+        requests.serve()            # report the early nodes' exits
         return 1
-    stdin = sys.stdin.buffer.raw if hasattr(sys.stdin.buffer, "raw") else sys.stdin.buffer
-    Requests(stdin.fileno(), emit, fork_child).serve()
+    requests.release()
+    requests.serve()
     return 0
 
 
