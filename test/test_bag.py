@@ -248,6 +248,7 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     for name, p in procs.items():
         assert p.wait(120) == 0, f"{name}: {p.text()}"
     assert "waits for the recorder" in procs["plant"].text()
+    assert "holds_for_recorder=0," not in procs["plant"].text()
     counts = {}
     for topic, _, _, _ in iter_messages(bag, LOCKSTEP_TOPICS):
         counts[topic] = counts.get(topic, 0) + 1

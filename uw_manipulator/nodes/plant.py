@@ -125,6 +125,8 @@ class PlantNode(SchemaNode):
         self.recorded_ns: dict[str, int] = {}
         self.held_since: float | None = None
         self.hold_reported = False
+        self.holds = 0                  # states held for the recorder, and for how long (s)
+        self.held_s = 0.0
         if self.max_lag_ns is not None:
             for flag in recorder_flags:
                 topic = names.beside(flag, names.RECORDED)
@@ -391,6 +393,7 @@ class PlantNode(SchemaNode):
             self.finish()
         if self.recorded_ns and self.recorder_behind():
             self.held_since = time.monotonic()      # on_recorded sends it
+            self.holds += 1
             return
         self.publish_state()
 
@@ -405,6 +408,7 @@ class PlantNode(SchemaNode):
             return
         self.recorded_ns[topic] = tick
         if self.held_since is not None and not self.recorder_behind():
+            self.held_s += time.monotonic() - self.held_since
             self.held_since = None
             if self.hold_reported:
                 self.hold_reported = False
@@ -490,6 +494,8 @@ class PlantNode(SchemaNode):
                 "real_time_factor": round(self.stepper.t / wall, 3) if wall > 0 else 0.0,
                 "steps_without_fresh_command": self.stale_steps,
                 "rejected_commands": self.rejected,
+                "holds_for_recorder": self.holds,
+                "held_for_recorder_s": round(self.held_s, 3),
                 "latency_mean_ms": round(float(lat.mean()), 4) if lat.size else float("nan"),
                 "latency_max_ms": round(float(lat.max()), 4) if lat.size else float("nan")}
 
