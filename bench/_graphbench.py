@@ -92,8 +92,11 @@ def run_and_watch(args: list[str], watch: StateWatch, timeout: float = 300.0,
     """Run a command; first step, last step and exit as seconds after the command started."""
     watch.reset()
     t0 = time.monotonic()
+    # SIGINT as from a terminal: a benchmark started in the background would pass it on
+    # ignored, and a signal in the command's first milliseconds would be dropped.
     p = subprocess.Popen(args, env=env(), start_new_session=True, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     stopped = None
     try:
         while p.poll() is None:

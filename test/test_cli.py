@@ -1,5 +1,6 @@
 """`uw-manipulator simulate` from the command line."""
 
+import signal
 import subprocess
 import sys
 
@@ -82,3 +83,22 @@ def test_a_run_commands_heap_is_frozen_once_its_watcher_is_up():
     assert out.returncode == 0, out.stderr
     before, frozen, tracked = map(int, out.stdout.split())
     assert before == 0 and frozen > 10000 and tracked < 1000, out.stdout
+
+
+def test_the_command_takes_the_signals_before_it_parses_its_arguments():
+    """Started as a background job (SIGINT inherited ignored), a Ctrl-C during the argument
+    parsing ends the command with 130 instead of being dropped; SIGTERM likewise."""
+    code = ("import os, signal, sys\n"
+            "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "from uw_manipulator import cli\n"
+            "build = cli.build_parser\n"
+            "def parser():\n"
+            "    os.kill(os.getpid(), int(sys.argv[1]))   # arrives while parsing\n"
+            "    return build()\n"
+            "cli.build_parser = parser\n"
+            "sys.exit(cli.main(['run', '--controller', 'smc', '--no-bag']))\n")
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        out = subprocess.run([sys.executable, "-P", "-c", code, str(int(sig))],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 130, (sig, out.returncode, out.stderr)
+        assert "interrupted" in out.stderr

@@ -450,6 +450,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``uw-manipulator``; exit 130 after Ctrl-C or SIGTERM, whenever it comes."""
+    # First of all (a signal before this is lost or kills us): SIGTERM stops a graph as cleanly
+    # as Ctrl-C, and a background job, which inherits SIGINT ignored, still answers Ctrl-C
+    # (`run … &` then `kill -INT`: a SIGINT in the argument parsing was dropped).
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return _main(argv)
     except KeyboardInterrupt:       # before a command took the signals over (its imports)
@@ -485,11 +490,6 @@ def _main(argv=None) -> int:
     from uw_manipulator.bag import BagError
     from uw_manipulator.schema import ParameterError
 
-    # SIGTERM stops a graph as cleanly as Ctrl-C (and works where SIGINT is ignored, as in
-    # background jobs).
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    # Also when started as a background job, which inherits SIGINT ignored.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args)
     except (CliError, ParameterError, ValueError, FileNotFoundError, BagError) as exc:
