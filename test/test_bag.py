@@ -12,7 +12,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from uw_manipulator import config
+from uw_manipulator import config, graphspec
 from uw_manipulator.bag import (BagWriter, LogClock, cdr_stamp_ns, decode_messages, has_summary,
                                 iter_messages, message_definition, read_metadata, read_run,
                                 repair)
@@ -218,6 +218,7 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     /diagnostics, and steps on once the recorder, thawed, has caught up; every message of the
     run is recorded and every node exits 0 by itself."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from test_graph import hand_made_graph
@@ -229,6 +230,8 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     procs = hand_made_graph(graph, tmp_path, duration=1.5, bag=bag,
                             plant_params={"startup_subscribers": 3})
     probe.wait_for_messages("/joint_states", JointState)
+    # The plant waits only for a recorder that has said which tick it has taken.
+    probe.wait_for_messages("/recorder/recorded", Clock, latched=True)
     procs["recorder"].signal(signal.SIGSTOP)
 
     def held(arr):
@@ -258,6 +261,26 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     lost = json.loads(read_metadata(bag)["custom_data"]["lost_messages"])
     assert all(t in lost for t in LOCKSTEP_TOPICS), lost
     assert {t: n for t, n in lost.items() if n and not t.endswith("/stats")} == {}, lost
+
+
+def test_a_recorder_that_records_no_clock_does_not_hold_the_plant(graph, tmp_path):
+    """Such a recorder never says which tick it has taken: the plant does not wait for it
+    (600 steps, past ``max_recorder_lag``) and the run ends by itself, every node exit 0."""
+    ov = graphspec.overlay("smc", duration=0.6, bag=tmp_path / "bag")
+    rec = ov["recorder"]
+    rec["subscribe_at_start"] = [e for e in rec["subscribe_at_start"]
+                                 if not e.startswith("/clock=")]
+    rec["exclude"] = "^/clock$"
+    overlay = str(graphspec.write_overlay(tmp_path / "overlay.yaml", ov))
+    procs = {name: graph.node(exe, "--params-file", PAPER, "--params-file", overlay)
+             for name, exe in graphspec.graph_nodes("smc", record=True)}
+    for name, p in procs.items():
+        assert p.wait(120) == 0, f"{name}: {p.text()}"
+    assert "holds_for_recorder=0," in procs["plant"].text()
+    counts = {}
+    for topic, _, _, _ in iter_messages(tmp_path / "bag", ["/joint_states"]):
+        counts[topic] = counts.get(topic, 0) + 1
+    assert counts == {"/joint_states": 600}
 
 
 def test_definitions_are_full_and_parse():

@@ -399,8 +399,10 @@ class PlantNode(SchemaNode):
 
     def recorder_behind(self) -> bool:
         """Whether the next state is more than ``max_recorder_lag`` steps ahead of the last
-        tick the slowest recorder has taken."""
-        return self.stepper.t_ns - min(self.recorded_ns.values()) > self.max_lag_ns
+        tick the slowest recorder has taken.  A recorder that has said nothing yet is not
+        waited for: one that records no /clock (its ``exclude``, ``topics``) never will."""
+        ticks = [t for t in self.recorded_ns.values() if t >= 0]
+        return bool(ticks) and self.stepper.t_ns - min(ticks) > self.max_lag_ns
 
     def on_recorded(self, topic: str, data: bytes):
         tick = cdr_stamp_ns(data)
@@ -419,7 +421,8 @@ class PlantNode(SchemaNode):
     def check_hold(self, now: float) -> None:
         """Report a state held for the recorder, and fail when it has been held too long."""
         held = now - self.held_since
-        behind = (self.stepper.t_ns - min(self.recorded_ns.values())) // self.stepper.dt_ns
+        behind = (self.stepper.t_ns - min(t for t in self.recorded_ns.values() if t >= 0)) \
+            // self.stepper.dt_ns
         what = (f"the state at t={self.stepper.t:.6f} s waits for the recorder, {behind} steps "
                 f"behind (max_recorder_lag={self.values['max_recorder_lag']})")
         if held > self.values["command_timeout"]:
