@@ -208,6 +208,40 @@ def test_a_second_graph_on_the_domain_is_refused_not_mixed_in(graph, tmp_path):
         assert p.wait(60) == 0, f"{name}: {p.text()}"
 
 
+def test_a_graph_held_for_its_recorder_is_not_taken_for_the_newcomer(graph, tmp_path):
+    """The first graph's plant is held for its frozen recorder (its ticks stop at about
+    max_recorder_lag steps) when a second plant starts: ticks alone would make the held one
+    look younger.  The second plant is refused; the first survives and steps on once its
+    recorder is thawed."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+
+    bag = tmp_path / "bag"
+    procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=bag,
+                            plant_params={"command_timeout": 120.0})
+    probe = graph.probe()
+    probe.subscribe("/diagnostics", DiagnosticArray)
+    probe.wait_for_messages("/joint_states", JointState)
+    probe.wait_for_messages("/recorder/recorded", Clock, latched=True)
+    procs["recorder"].signal(signal.SIGSTOP)
+    try:
+        assert probe.spin_until(lambda: any(
+            st.name == "plant: recorder" and "waits for the recorder" in st.message
+            for arr in probe.received["/diagnostics"] for st in arr.status), 60)
+        intruder = graph.node("plant", "-p", "duration:=0.0")
+        assert intruder.wait(60) == 1, intruder.text()
+        assert "another graph shares ROS_DOMAIN_ID" in intruder.text(), intruder.text()
+        assert procs["plant"].popen.poll() is None, procs["plant"].text()
+    finally:
+        procs["recorder"].signal(signal.SIGCONT)
+    n = len(probe.received["/joint_states"])
+    probe.wait_for_messages("/joint_states", JointState, n + 100)   # stepping again
+    for p in procs.values():
+        p.signal(signal.SIGINT)
+    for name, p in procs.items():
+        assert p.wait(60) == 0, f"{name}: {p.text()}"
+
+
 def test_the_recorder_marks_a_bag_with_two_sources_of_clock(graph, tmp_path):
     from rosgraph_msgs.msg import Clock
 

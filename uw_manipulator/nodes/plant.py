@@ -90,6 +90,11 @@ class PlantNode(SchemaNode):
         self.intruder_since: float | None = None
         self.foreign_clock_sub = None
         self.foreign_clock_ns = -1      # the latest /clock tick another plant was seen to send
+        # When each plant began stepping (wall ns, this host's clock; ~/stats carries ours):
+        # the later of two is the newcomer.
+        self.stepping_since_ns: int | None = None
+        self.foreign_since_ns: int | None = None
+        self.foreign_stats_sub = None
         self.t_start_wall = time.monotonic()
         self.next_marker_ns = 0
 
@@ -243,12 +248,14 @@ class PlantNode(SchemaNode):
         """End with exit 1 when another node publishes our /clock or state topic: a second
         graph on the same ROS domain would otherwise be mixed into this one's data.
 
-        Before the first step the plant refuses at once.  A plant already stepping listens to
-        /clock: ticks ahead of its own come from a plant that has run longer, so this one is
-        the newcomer (discovery may have shown it the other graph's controller before that
-        graph's plant) and refuses at once; otherwise it gives the other
-        ``SOLE_SOURCE_GRACE_S`` to refuse in turn, so that the graph that was there first
-        survives."""
+        Before the first step the plant refuses at once.  A plant already stepping (discovery
+        may have shown it the other graph's controller before that graph's plant) reads when
+        the other began stepping from its latched ``~/stats``: the later of the two is the
+        newcomer and refuses at once, the other gives it ``SOLE_SOURCE_GRACE_S`` to do so, so
+        that the graph that was there first survives.  Without the other's stats (another
+        name, or not come yet) a tick ahead of ours on /clock, after ``NAME_DISCOVERY_S``,
+        makes this one the newcomer: ticks alone mislead while a plant is held for its
+        recorder."""
         others = []
         for pub in (self.clock_pub, self.state_pub):
             infos = self.get_publishers_info_by_topic(pub.topic_name)
@@ -263,12 +270,19 @@ class PlantNode(SchemaNode):
             return
         now = time.monotonic()
         self.intruder_since = self.intruder_since or now
-        if self.started and self.foreign_clock_sub is None:
-            self.listen_for_a_foreign_clock()
-        newcomer = self.foreign_clock_ns > self.stepper.t_ns
+        topic, node = others[0]
+        if self.started:
+            self.listen_to_the_other_plant(node)
+        if self.foreign_since_ns is not None:
+            newcomer = self.foreign_since_ns < self.stepping_since_ns
+        else:
+            # Its ~/stats not seen (yet): ticks ahead of ours come from a plant that has run
+            # longer, most likely; a plant held for its recorder (or slower) can be behind one
+            # that started later, so only once the stats had time to come.
+            newcomer = (self.foreign_clock_ns > self.stepper.t_ns
+                        and now - self.intruder_since >= NAME_DISCOVERY_S)
         if self.started and not newcomer and now - self.intruder_since < SOLE_SOURCE_GRACE_S:
             return
-        topic, node = others[0]
         if name_unknown(node):
             # Endpoints are announced before their participant's node names: wait a little
             # for the name, to say whose graph this is.
@@ -280,16 +294,29 @@ class PlantNode(SchemaNode):
                f"{self.context.get_domain_id()}; give each graph its own domain "
                "(uw-manipulator run --domain-id N, or ROS_DOMAIN_ID)")
 
-    def listen_for_a_foreign_clock(self):
-        """Subscribe to /clock (only once another publisher shows: our own ticks would cost a
-        delivery per step) and keep the latest tick ahead of ours, which only another plant can
-        have sent."""
+    def listen_to_the_other_plant(self, node: str):
+        """Once another publisher of our topics shows (not before: our own ticks would cost a
+        delivery per step): subscribe to /clock and keep the latest tick ahead of ours, which
+        only another plant can have sent; and, once discovery has named the other node, to its
+        ``~/stats`` for when it began stepping."""
         def on_clock(data: bytes):
             tick = cdr_stamp_ns(data)
             if tick is not None and tick > self.stepper.t_ns:
                 self.foreign_clock_ns = max(self.foreign_clock_ns, tick)
-        self.foreign_clock_sub = self.create_subscription(Clock, self.clock_pub.topic_name,
-                                                          on_clock, 10, raw=True)
+
+        def on_stats(msg: DiagnosticStatus):
+            for kv in msg.values:
+                if kv.key == "stepping_since_ns" and kv.value.isdigit():
+                    since = int(kv.value)
+                    if since != self.stepping_since_ns:     # our own comes back to us
+                        self.foreign_since_ns = since
+        if self.foreign_clock_sub is None:
+            self.foreign_clock_sub = self.create_subscription(
+                Clock, self.clock_pub.topic_name, on_clock, 10, raw=True)
+        if self.foreign_stats_sub is None and node.startswith("/") and not name_unknown(node):
+            self.foreign_stats_sub = self.create_subscription(
+                DiagnosticStatus, f"{node.rstrip('/')}/{names.STATS[2:]}", on_stats,
+                LATCHED_QOS)
 
     def on_diagnostics(self, msg: DiagnosticArray):
         own = f"{self.get_name()}:"
@@ -347,6 +374,8 @@ class PlantNode(SchemaNode):
         if self.waiting_report is not None:
             self.report_waiting(None)
         self.get_logger().info("graph complete, stepping")
+        self.stepping_since_ns = time.time_ns()
+        self.publish_status()
         if self.lockstep:
             self.publish_state()
         else:
@@ -505,15 +534,21 @@ class PlantNode(SchemaNode):
     def summary(self) -> str:
         return "finished: " + ", ".join(f"{k}={v}" for k, v in self.stats().items())
 
-    def publish_stats(self):
-        if not self.started:
-            return
+    def publish_status(self):
+        """The latched ``~/stats``: :meth:`stats`, and when we began stepping (wall ns), by
+        which another plant on the domain tells which of the two came later."""
         st = DiagnosticStatus(name="plant", hardware_id="uw_manipulator")
         st.level = DiagnosticStatus.OK if not (self.rejected or self.stale_steps) \
             else DiagnosticStatus.WARN
         st.message = f"{self.values['mode']} t={self.stepper.t:.3f} s"
         st.values = [KeyValue(key=k, value=str(v)) for k, v in self.stats().items()]
+        st.values.append(KeyValue(key="stepping_since_ns", value=str(self.stepping_since_ns)))
         self.stats_pub.publish(st)
+
+    def publish_stats(self):
+        if not self.started:
+            return
+        self.publish_status()
         s = self.stats()
         line = f"progress t={self.stepper.t:.3f} s, real-time factor {s['real_time_factor']}"
         if not self.lockstep:
