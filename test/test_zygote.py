@@ -107,3 +107,45 @@ def test_the_recorder_is_forked_before_the_numerics_are_loaded():
     assert got["code"] == 0
     assert got["seen"] == [["recorder", False], ["plant", True], ["trajectory", True],
                            ["fsmc_controller", True]]
+
+
+TAKEN_DOWN_PROBE = """
+import json, os, signal, sys, time
+from uw_manipulator.nodes import _zygote
+
+def child(req):                     # stands in for the recorder: stops at SIGTERM, exit 0
+    signal.signal(signal.SIGTERM, lambda *a: os._exit(0))
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _zygote.STOP_SIGNALS)
+    time.sleep(30)
+    os._exit(3)
+
+def numerics():                     # the launcher stops the graph while numba loads
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(30)
+
+_zygote.child = child
+_zygote.PRELOAD = (_zygote.preload_light, numerics)
+r, w = os.pipe()
+for exe in ('plant', 'recorder'):
+    req = {'name': exe, 'exe': exe, 'argv': [], 'log': os.devnull}
+    os.write(w, (json.dumps(req) + '\\n').encode())
+os.dup2(r, 0)
+sys.stdin = open(0)
+code = _zygote.main()
+print(json.dumps({'code': code}))
+"""
+
+
+def test_a_stop_during_the_preload_reports_the_nodes_forked_early():
+    """SIGTERM (the launcher's stop of a node not forked yet) while the numerics load: the
+    recorder forked early gets it too and its exit is reported; the plant never starts.  The
+    SIGTERM reaches the child at once after the fork, which is also the point: a signal before
+    the child has its own handlers must still stop it (not be swallowed in os.fork's hooks)."""
+    r = subprocess.run([sys.executable, "-P", "-c", TAKEN_DOWN_PROBE], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(x) for x in r.stdout.strip().splitlines()]
+    assert lines[-1] == {"code": 0}
+    events = lines[:-1]
+    assert [e.get("started") for e in events if "started" in e] == ["recorder"]
+    assert {"exited": "recorder", "code": 0} in events, events

@@ -13,8 +13,8 @@ of its own); end of file when there are no more.  Each is forked once the preloa
 node without numerics (:data:`EARLY_EXES`) already after its first part.  Out: ``{"started":
 name, "pid": pid}``, ``{"exited": name, "code": code}`` (code as ``subprocess.Popen.returncode``:
 negative for a signal), and ``{"error": text}`` if preloading failed.  It ignores SIGINT (a stop
-is for the nodes; it leaves once they all have, after end of file) and ends with SIGTERM, which
-its children then get too.
+is for the nodes; it leaves once they all have, after end of file); SIGTERM ends it too, once
+the children it forked, which get a SIGTERM from it, have left (their exits reported).
 
 Nothing here may start a thread or load Fast DDS before the forks: rclpy is left to the
 children, and BLAS threads are kept off (``OPENBLAS_NUM_THREADS=1``, set by the launcher).
@@ -128,6 +128,7 @@ def child(request: dict) -> None:
         # A stop from now on ends the child with exit 0, as one in the node's imports does.
         signal.signal(signal.SIGINT, _boot._stop)
         signal.signal(signal.SIGTERM, _boot._stop)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)    # blocked by fork_child
         die_with_parent()
         if request.get("session"):
             os.setsid()                 # a process group of its own, to be ended by its id
@@ -213,6 +214,15 @@ class Requests:
         while self.deferred:
             self.start(self.deferred.pop(0))
 
+    def take_down(self) -> None:
+        """Start nothing more and end the nodes running (SIGTERM); :meth:`serve` then reports
+        their exits."""
+        self.deferred.clear()
+        self.defer = None
+        self.open = False
+        self.done = True
+        self.end_nodes()
+
     def end_nodes(self) -> None:
         """The launcher is gone while nodes run: end them as its death would have (SIGTERM)."""
         for pid in list(self.running):
@@ -271,37 +281,72 @@ def fork() -> int:
     return os.fork()
 
 
+#: The signals that stop a node.
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
 def fork_child(request: dict, close=()) -> int:
     """Fork the node process of ``request``; the child closes the sockets in ``close`` first
     (a graph handler's connection: the launcher must see the handler's end of file, not
-    wait for the node's copy).  Its pid."""
-    pid = fork()
+    wait for the node's copy).  Its pid.
+
+    The stop signals are blocked across the fork: one that reaches the child before it has
+    its own handlers waits until :func:`child` has them (it would otherwise meet the parent's
+    handler, or be swallowed inside ``os.fork``'s at-fork hooks, and the node would run on)."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        pid = fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        raise
     if pid == 0:
         for s in close:
             s.close()
         child(request)
+    signal.pthread_sigmask(signal.SIG_SETMASK, old)
     return pid
+
+
+class TakenDown(SystemExit):
+    """SIGTERM: the launcher ends the zygote (a stop before every node was forked)."""
+
+    def __init__(self):
+        super().__init__(0)
+
+
+def _taken_down(signum, frame):
+    raise TakenDown
 
 
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # SIGTERM ends the preload, and the nodes forked so far get it too, but they are waited
+    # for and their exits reported (a recorder forked early is closing its bag).  A child
+    # forked meanwhile takes the exception as a stop before it started (exit 0).
+    signal.signal(signal.SIGTERM, _taken_down)
     die_with_parent()
     stdin = sys.stdin.buffer.raw if hasattr(sys.stdin.buffer, "raw") else sys.stdin.buffer
     requests = Requests(stdin.fileno(), emit, fork_child)
     requests.defer = lambda req: req.get("exe") not in EARLY_EXES
     try:
-        preload(PRELOAD[:1])
-        requests.take(0.0)          # what the launcher has sent by now: the early nodes start
-        preload(PRELOAD[1:])
-    except Exception as exc:
-        emit({"error": f"preloading the nodes failed: {exc!r}"})
-        requests.end_nodes()
-        requests.deferred.clear()
-        requests.open = False
-        requests.serve()            # report the early nodes' exits
-        return 1
-    requests.release()
-    requests.serve()
+        try:
+            preload(PRELOAD[:1])
+            requests.take(0.0)      # what the launcher has sent by now: the early nodes start
+            preload(PRELOAD[1:])
+        except TakenDown:
+            raise
+        except Exception as exc:
+            emit({"error": f"preloading the nodes failed: {exc!r}"})
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            requests.take_down()
+            requests.serve()        # report the early nodes' exits
+            return 1
+        requests.release()
+        requests.serve()
+    except TakenDown:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)   # a second one changes nothing
+        requests.take_down()
+        requests.serve()
     return 0
 
 
