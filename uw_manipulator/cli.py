@@ -450,6 +450,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """``uw-manipulator``; exit 130 after Ctrl-C or SIGTERM, whenever it comes."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["node"] and len(argv) > 1 and argv[1] in EXECUTABLES:
+        # Everything after EXE is the node's (its own --help included); before any heavy
+        # import: the node's entry point takes the signals over at once (a stop: exit 0).
+        from uw_manipulator.nodes import _boot
+        return _boot.run(argv[1], argv[2:])
     # First of all (a signal before this is lost or kills us): SIGTERM stops a graph as cleanly
     # as Ctrl-C, and a background job, which inherits SIGINT ignored, still answers Ctrl-C
     # (`run … &` then `kill -INT`: a SIGINT in the argument parsing was dropped).
@@ -462,13 +468,7 @@ def main(argv=None) -> int:
         return 130
 
 
-def _main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["node"] and len(argv) > 1 and argv[1] in EXECUTABLES:
-        # Everything after EXE is the node's (its own --help included); before any heavy
-        # import: the node's entry point takes the signals over at once.
-        from uw_manipulator.nodes import _boot
-        return _boot.run(argv[1], argv[2:])
+def _main(argv: list[str]) -> int:
     ap = build_parser()
     args, rest = ap.parse_known_args(argv)
     if rest and args.command not in ("node",):
