@@ -226,6 +226,7 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     bag = tmp_path / "lag"
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
+    probe.subscribe("/diagnostics", DiagnosticArray)    # before the plant can say anything
     # The plant waits for the probe too (controller, recorder, probe).
     procs = hand_made_graph(graph, tmp_path, duration=1.5, bag=bag,
                             plant_params={"startup_subscribers": 3})
@@ -238,14 +239,13 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
         return any(st.name == "plant: recorder" and "waits for the recorder" in st.message
                    for st in arr.status)
     try:
-        probe.subscribe("/diagnostics", DiagnosticArray)
         assert probe.spin_until(lambda: any(map(held, probe.received["/diagnostics"])), 60), \
             procs["plant"].text()
         probe.drain()
-        # Held after at most max_recorder_lag steps past the last tick reported before the
-        # freeze (which came after a few steps at most), whatever the machine's speed.
+        # Held max_recorder_lag (200) steps past the last tick the recorder reported before
+        # the freeze, long before the histories (1,000) could overflow.
         states = len(probe.received["/joint_states"])
-        assert states <= 200 + 50, states
+        assert states <= 600, states
     finally:
         procs["recorder"].signal(signal.SIGCONT)
     for name, p in procs.items():

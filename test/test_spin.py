@@ -125,7 +125,8 @@ def test_a_callback_that_feeds_itself_does_not_starve_the_timers(ctx):
     assert spin_until(loop, lambda: pub.get_subscription_count() == 1)
     fired.clear()
     pub.publish(Int32(data=0))
-    assert spin_until(loop, lambda: len(fired) >= 3 and fired[-1] > fired[0] > 0)
+    # Three timer calls after the first message was taken (one may come before it).
+    assert spin_until(loop, lambda: sum(1 for n in fired if n > 0) >= 3)
     # Between two timer calls at most a few waits' worth (10 each), never a runaway burst.
     assert max(b - a for a, b in zip(fired, fired[1:])) <= 200, fired
     loop.destroy()

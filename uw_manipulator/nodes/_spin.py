@@ -30,6 +30,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import HistoryPolicy
 from rclpy.subscription import Subscription
 
+#: Most messages one wait takes from a subscription (KEEP_ALL, or a deeper history).
+MAX_BURST = 100_000
 #: Upper bound on one wait (ns): the loop re-checks the context at least this often.
 WAIT_NS = 200_000_000
 #: Services and QoS events are waited on at least this often (ns).
@@ -86,8 +88,8 @@ def burst_limit(sub) -> int:
     the watchdog that stops such a graph."""
     qos = sub.qos_profile
     if qos.history == HistoryPolicy.KEEP_LAST and qos.depth > 0:
-        return qos.depth
-    return 100_000
+        return min(qos.depth, MAX_BURST)
+    return MAX_BURST
 
 
 def _serve(srv) -> int:
