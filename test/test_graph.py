@@ -188,6 +188,17 @@ def test_second_controller_ends_plant_with_error(graph):
     assert "2 publishers on /effort_controller/commands" in plant.text()
 
 
+def steps_on_then_stops_cleanly(probe, procs):
+    """The graph that was there first still steps (100 more states), and a SIGINT ends every
+    node of it with 0."""
+    n = len(probe.received["/joint_states"])
+    probe.wait_for_messages("/joint_states", JointState, n + 100)
+    for p in procs.values():
+        p.signal(signal.SIGINT)
+    for name, p in procs.items():
+        assert p.wait(60) == 0, f"{name}: {p.text()}"
+
+
 def test_a_second_graph_on_the_domain_is_refused_not_mixed_in(graph, tmp_path):
     """A plant started by hand beside a running graph ends with exit 1 naming the other
     plant; the graph that was there first goes on, and its recorder marks the bag."""
@@ -200,12 +211,7 @@ def test_a_second_graph_on_the_domain_is_refused_not_mixed_in(graph, tmp_path):
     text = intruder.text()
     assert ("/plant also publishes /clock" in text or "/plant also publishes /joint_states"
             in text) and "another graph shares ROS_DOMAIN_ID" in text, text
-    n = len(probe.received["/joint_states"])
-    probe.wait_for_messages("/joint_states", JointState, n + 100)   # still stepping
-    for p in procs.values():
-        p.signal(signal.SIGINT)
-    for name, p in procs.items():
-        assert p.wait(60) == 0, f"{name}: {p.text()}"
+    steps_on_then_stops_cleanly(probe, procs)
 
 
 def test_a_graph_held_for_its_recorder_is_not_taken_for_the_newcomer(graph, tmp_path):
@@ -234,12 +240,7 @@ def test_a_graph_held_for_its_recorder_is_not_taken_for_the_newcomer(graph, tmp_
         assert procs["plant"].popen.poll() is None, procs["plant"].text()
     finally:
         procs["recorder"].signal(signal.SIGCONT)
-    n = len(probe.received["/joint_states"])
-    probe.wait_for_messages("/joint_states", JointState, n + 100)   # stepping again
-    for p in procs.values():
-        p.signal(signal.SIGINT)
-    for name, p in procs.items():
-        assert p.wait(60) == 0, f"{name}: {p.text()}"
+    steps_on_then_stops_cleanly(probe, procs)
 
 
 def test_the_recorder_marks_a_bag_with_two_sources_of_clock(graph, tmp_path):
