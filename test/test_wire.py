@@ -149,15 +149,24 @@ def test_a_reply_waits_until_the_controller_knows_a_command_subscriber(graph, ro
     assert len(cmds) == 1 and all(math.isfinite(v) and v != 0.0 for v in cmds[0]), cmds
 
 
-def test_a_plant_started_by_hand_waits_for_its_controllers_state_reader(graph, ros):
-    """Without ready flags (nodes started one by one), another subscriber of the states (an
-    echo) must not stand in for the controller: a plant that sees the controller's command
-    writer but not its state reader waits and says so on /diagnostics; once the reader comes,
-    the controller's first state is the run's first (t = 0) and the warning is cleared."""
+@pytest.mark.parametrize("flags", [False, True], ids=["by_hand", "with_ready_flags"])
+def test_a_plant_waits_for_its_controllers_state_reader(graph, ros, flags):
+    """Another subscriber of the states (an echo) must not stand in for the controller: a
+    plant that sees the controller's command writer but not its state reader waits and says so
+    on /diagnostics, also when the controller's ready flag is up (as `run` starts graphs: the
+    flag proves only the controller's reader side); once the reader comes, the controller's
+    first state is the run's first (t = 0) and the warning is cleared."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.time import Time
+    from std_msgs.msg import Bool
+
+    from uw_manipulator.nodes._common import LATCHED_QOS
 
     node, ex = ros
+    extra = []
+    if flags:
+        node.create_publisher(Bool, "/tester/ready", LATCHED_QOS).publish(Bool(data=True))
+        extra = ["-p", "wait_for:=['/tester/ready']"]
     echo = graph.probe("echo")
     echo.subscribe("/joint_states", JointState)
     reports = []
@@ -165,7 +174,7 @@ def test_a_plant_started_by_hand_waits_for_its_controllers_state_reader(graph, r
                              lambda m: reports.extend(m.status), 10)
     pub = node.create_publisher(Float64MultiArray, "/effort_controller/commands", DATA_QOS)
     graph.node("trajectory")
-    plant = graph.node("plant", "-p", "duration:=0.0")
+    plant = graph.node("plant", "-p", "duration:=0.0", *extra)
     deaf = "/tester publishes /effort_controller/commands but does not subscribe /joint_states"
 
     def said(level, text):

@@ -191,14 +191,14 @@ class PlantNode(SchemaNode):
                 and self.reaches_graph(self.state_pub)
                 and self.reaches_graph(self.breakdown_pub, self.recorders)
                 and self.reaches_graph(self.marker_pub, self.recorders)
-                and (not self.lockstep or any(self.values["wait_for"])
-                     or not self.deaf_sources()))
+                and (not self.lockstep or not self.deaf_sources()))
 
     def deaf_sources(self) -> list[str]:
         """Nodes that publish our commands (references) but do not show a subscription to our
-        states (ticks) yet: what a lockstep graph started by hand waits for without ready flags
-        (a ``ros2 topic pub`` of commands cannot drive a lockstep plant anyway: it answers no
-        state).
+        states (ticks) yet: what a lockstep plant waits for, with ready flags too (a flag
+        proves only its reader's side of each match; a soak run with an extra state subscriber
+        started with the controller's reader unmatched and lost state 0).  A ``ros2 topic pub``
+        of commands cannot drive a lockstep plant anyway: it answers no state.
 
         Discovery announces a node's endpoints one by one, so a controller's command writer can
         be seen before its state reader; counting readers alone then lets another subscriber
@@ -349,7 +349,7 @@ class PlantNode(SchemaNode):
         if n_sub < self.values["startup_subscribers"]:
             parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
                          f"on {self.state_pub.topic_name}")
-        if self.lockstep and not any(self.values["wait_for"]):
+        if self.lockstep:
             parts += self.deaf_sources()
         matched, needed = self.clock_reaches()
         if matched < needed:
