@@ -3,14 +3,18 @@
 Run: ``python bench/soak.py [--runs 50] [--interrupted 20] [--duration 1]`` (a few minutes).
 Prints one line per run and a summary: hangs (a run that does not end, or a node that needed the
 teardown guard), non-zero exits, lost messages (the recorder's sequence-number count in
-metadata.yaml), processes left behind, and the start-up and stop times.
+metadata.yaml), processes left behind, and the start-up and stop times.  The node logs of a
+failed run, or of one that took over 1 s from its last step to its exit, are kept in
+``$TMPDIR/uw-soak-kept-PID-runK``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
+import shutil
 import statistics
 import sys
 import tempfile
@@ -78,13 +82,19 @@ def main(argv=None) -> int:
                                                                              1e-3)
             rows.append(r)
             stop = (r["exit"] - r["last_step"]) if r["last_step"] is not None else None
+            if not r["ok"] or (stop is not None and stop > 1.0):
+                # Keep what the nodes said about a failed or slow run (the rest is deleted).
+                kept = Path(tempfile.gettempdir()) / f"uw-soak-kept-{os.getpid()}-run{k}"
+                shutil.copytree(logs, kept, dirs_exist_ok=True)
+                r["kept"] = str(kept)
             print(f"{k:3d} {kind:6s} {ctrl:4s} rc={r['rc']:4d} first step "
                   f"{r['first_step'] or float('nan'):5.2f} s, exit {r['exit']:6.2f} s"
                   f" ({stop if stop is not None else float('nan'):4.2f} s after the last "
                   f"step), states {r['states']}, in bag {r['states_in_bag']}, lost {lost}"
                   + (f", SIGINT at {r['interrupted_at']:.2f} s"
                      if r.get("interrupted_at") is not None else "")
-                  + ("" if r["ok"] else f"  FAILED {r['stderr'][-300:]!r}"), flush=True)
+                  + ("" if r["ok"] else f"  FAILED {r['stderr'][-300:]!r}")
+                  + (f"  (logs kept in {r['kept']})" if "kept" in r else ""), flush=True)
     watch.close()
     runs = [r for r in rows if r["kind"] == "run"]
     ints = [r for r in rows if r["kind"] == "sigint"]
