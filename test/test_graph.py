@@ -6,6 +6,7 @@ id at the end (graphutil.GraphHarness), and each test has its own ROS domain.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -175,8 +176,11 @@ def test_controller_stops_replying_ends_plant_within_timeout(graph):
     assert plant.wait_for(r"within command_timeout=1\.0 s", 30), plant.text()
     plant.signal(signal.SIGINT)
     assert plant.wait(30) == 1
-    assert "not acknowledged by every subscriber (asked to stop meanwhile): /joint_states" \
-        in plant.text(), plant.text()
+    # The dead controller's state reader is among them (a live one, the trajectory's /clock
+    # reader under load, may miss the 0.2 s the plant still gives once asked to stop).
+    m = re.search(r"not acknowledged by every subscriber \(asked to stop meanwhile\): (.*)",
+                  plant.text())
+    assert m and "/joint_states" in m.group(1).split(", "), plant.text()
 
 
 def test_second_controller_ends_plant_with_error(graph):
