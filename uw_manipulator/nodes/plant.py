@@ -51,6 +51,12 @@ WATCH_S = 0.05
 HOLD_REPORT_S = 0.5
 
 
+def participant(info) -> bytes:
+    """The DDS participant of a graph endpoint (``TopicEndpointInfo``): its GID's GUID
+    prefix."""
+    return bytes(info.endpoint_gid[:12])
+
+
 def breakdown_msg(rows) -> Float64MultiArray:
     """Rows × joints matrix as a labelled Float64MultiArray."""
     m = Float64MultiArray()
@@ -203,12 +209,20 @@ class PlantNode(SchemaNode):
         Discovery announces a node's endpoints one by one, so a controller's command writer can
         be seen before its state reader; counting readers alone then lets another subscriber
         of the states (``ros2 topic echo``, rqt) stand in for it, and the first state is lost
-        to the controller.  A node whose name discovery has not brought yet counts as deaf."""
+        to the controller.  A writer and a reader of the same DDS participant (the first 12
+        bytes of their GIDs, the GUID prefix) belong to the same process, whose node it is;
+        that is known as soon as the endpoints are, where node names come later (waiting for
+        them cost a run's start-up about 0.3 s).  Failing that, by node name; a node whose name
+        discovery has not brought yet counts as deaf."""
         out = []
         for their, ours in ((self.cmd_sub.topic_name, self.state_pub.topic_name),
                             (self.ref_topic, self.clock_pub.topic_name)):
-            readers = {publisher_node(i) for i in self.get_subscriptions_info_by_topic(ours)}
+            infos = self.get_subscriptions_info_by_topic(ours)
+            readers = {publisher_node(i) for i in infos}
+            participants = {participant(i) for i in infos}
             for info in self.get_publishers_info_by_topic(their):
+                if participant(info) in participants:
+                    continue
                 node = publisher_node(info)
                 if name_unknown(node) or node not in readers:
                     out.append(f"{node} publishes {their} but does not subscribe {ours}")
