@@ -134,6 +134,7 @@ class PlantNode(SchemaNode):
         lag = v["max_recorder_lag"]
         self.max_lag_ns = lag * self.stepper.dt_ns if self.lockstep and lag > 0 else None
         self.recorded_ns: dict[str, int] = {}
+        self.slowest_ns: int | None = None   # min of recorded_ns over the recorders heard from
         self.held_since: float | None = None
         self.hold_reported = False
         self.holds = 0                  # states held for the recorder, and for how long (s)
@@ -434,7 +435,7 @@ class PlantNode(SchemaNode):
                                   f"({self.stepper.x.tolist()})")
         if self.n_steps is not None and self.stepper.k >= self.n_steps:
             self.finish()
-        if self.recorded_ns and self.recorder_behind():
+        if self.recorder_behind():
             self.held_since = time.monotonic()      # on_recorded sends it
             self.holds += 1
             return
@@ -444,14 +445,15 @@ class PlantNode(SchemaNode):
         """Whether the next state is more than ``max_recorder_lag`` steps ahead of the last
         tick the slowest recorder has taken.  A recorder that has said nothing yet is not
         waited for: one that records no /clock (its ``exclude``, ``topics``) never will."""
-        ticks = [t for t in self.recorded_ns.values() if t >= 0]
-        return bool(ticks) and self.stepper.t_ns - min(ticks) > self.max_lag_ns
+        return (self.slowest_ns is not None
+                and self.stepper.t_ns - self.slowest_ns > self.max_lag_ns)
 
     def on_recorded(self, topic: str, data: bytes):
         tick = cdr_stamp_ns(data)
         if tick is None:
             return
         self.recorded_ns[topic] = tick
+        self.slowest_ns = min(t for t in self.recorded_ns.values() if t >= 0)
         if self.held_since is not None and not self.recorder_behind():
             self.held_s += time.monotonic() - self.held_since
             self.held_since = None
@@ -464,8 +466,7 @@ class PlantNode(SchemaNode):
     def check_hold(self, now: float) -> None:
         """Report a state held for the recorder, and fail when it has been held too long."""
         held = now - self.held_since
-        behind = (self.stepper.t_ns - min(t for t in self.recorded_ns.values() if t >= 0)) \
-            // self.stepper.dt_ns
+        behind = (self.stepper.t_ns - self.slowest_ns) // self.stepper.dt_ns
         what = (f"the state at t={self.stepper.t:.6f} s waits for the recorder, {behind} steps "
                 f"behind (max_recorder_lag={self.values['max_recorder_lag']})")
         if held > self.values["command_timeout"]:

@@ -254,9 +254,9 @@ class RecorderNode(SchemaNode):
             out.append((entry.info, data, log_clock.log_time(sent, stamp), src))
         return keep
 
-    def publish_recorded(self, now: float | None = None) -> None:
+    def publish_recorded(self) -> None:
         """Say which tick we have taken (on ``~/recorded``), at most every ``progress_period``."""
-        now = time.monotonic() if now is None else now
+        now = time.monotonic()
         if now < self.next_recorded:
             return
         self.next_recorded = now + self.values["progress_period"]
