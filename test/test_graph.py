@@ -350,11 +350,16 @@ def test_run_reports_failing_node(graph, tmp_path):
 def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_path):
     """A controller killed mid-run (a crash): `run` fails naming it, the bag is closed with
     nothing lost, and the nodes that published to it are told (SIGTERM after their SIGINT)
-    not to wait for the acknowledgements it will never send (its readers stay matched 20 s)."""
+    not to wait for the acknowledgements it will never send (its readers stay matched 20 s).
+
+    The controller is frozen (SIGSTOP) before the kill while states and references go on
+    (realtime mode), so messages it has not acknowledged exist for certain; killed while
+    stepping in lockstep it has often acknowledged the last state already, and its
+    publishers then have nothing to wait for."""
     bag, logs = tmp_path / "bag", tmp_path / "logs"
     p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
-                          "smc", "--params", PAPER, "--duration", "0", "--bag", str(bag),
-                          "--log-dir", str(logs)],
+                          "smc", "--params", PAPER, "--mode", "realtime", "--duration", "0",
+                          "--bag", str(bag), "--log-dir", str(logs)],
                          env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     (tmp_path / "cli.log").write_text("")
@@ -370,7 +375,11 @@ def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_
                 pass
         return None
     assert wait_until(controller, 30)
-    os.kill(controller(), signal.SIGKILL)
+    pid = controller()
+    os.kill(pid, signal.SIGSTOP)
+    # A reader made after the freeze gets only states sent after it (volatile durability).
+    graph.probe("after_freeze").wait_for_messages("/joint_states", JointState, 20)
+    os.kill(pid, signal.SIGKILL)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 1 and "smc_controller failed (exit -9)" in err, out + err
     for name, topic in (("plant", "/joint_states"), ("trajectory", "/reference_trajectory")):
