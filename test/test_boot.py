@@ -1,8 +1,11 @@
 """uw_manipulator.nodes._boot: a stop signal during a node's start-up imports is exit 0."""
 
 import signal
+import subprocess
+import sys
 
 import pytest
+from graphutil import graph_env, next_domain
 
 from uw_manipulator.nodes import _boot
 
@@ -80,3 +83,56 @@ def test_a_stop_while_a_server_process_warms_up_is_exit_0(boot, monkeypatch, con
     with pytest.raises(Ended):
         _server._waiting_node(-1)
     assert boot == [0]
+
+
+#: An import that a SIGTERM lands in and that reports it as an ImportError, which its
+#: importer takes for a missing optional extension (``try: import x / except ImportError``).
+SWALLOWING_IMPORT = """
+import os, signal
+from uw_manipulator.nodes import _boot, _server
+
+def swallowed():
+    try:
+        try:
+            signal.raise_signal(signal.SIGTERM)
+        except SystemExit as exc:
+            raise ImportError("initialization failed") from exc
+    except ImportError:
+        pass                        # the importer's fallback
+"""
+
+
+def _exit_code(code: str, env=None) -> subprocess.CompletedProcess:
+    # A hang (the old code) is the failure the timeout turns into an error.
+    return subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True,
+                          env=env, timeout=60)
+
+
+def test_a_stop_an_import_swallowed_still_ends_a_waiting_server_process():
+    """Its request pipe is held open (by itself): without the check it would wait for ever."""
+    r = _exit_code(SWALLOWING_IMPORT + """
+signal.signal(signal.SIGTERM, _boot._stop)
+_server.warm_node_imports = swallowed
+_server._zygote.set_parent_death_signal = lambda sig: None
+r, w = os.pipe()
+_server._waiting_node(r)
+""")
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_a_stop_an_import_swallowed_still_ends_a_node_before_it_is_built():
+    """The node's start-up imports swallowed the stop; the node must not be built and run
+    (here it would wait for ever for a /clock that never comes)."""
+    r = _exit_code(SWALLOWING_IMPORT + """
+import importlib
+real = importlib.import_module
+
+def import_module(name):
+    importlib.import_module = real      # once: the node module's import
+    swallowed()
+    return real(name)
+
+importlib.import_module = import_module
+_boot.run('trajectory', [])
+""", env=graph_env(next_domain()))
+    assert r.returncode == 0 and "trajectory" not in r.stdout + r.stderr, r.stdout + r.stderr

@@ -29,7 +29,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from uw_manipulator import names, serialized
 from uw_manipulator import schema as config
-from uw_manipulator.nodes import _ddslock, _spin
+from uw_manipulator.nodes import _boot, _ddslock, _spin
 from uw_manipulator.simtime import set_stamp
 
 # The names are spelled in uw_manipulator.names; these are the nodes' short forms.
@@ -478,6 +478,10 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     ``after_round()``, run after every wait of its loop.
     """
     stop = _spin.SignalStop()
+    if _boot.stopping():
+        # A stop during the imports whose SystemExit an import swallowed (reported as an
+        # ImportError and fallen back from): it still stands, and no node is built.
+        return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = loop = None
     code = 0

@@ -96,6 +96,10 @@ def _waiting_node(read_fd: int) -> None:
         signal.signal(signal.SIGTERM, _boot._stop)
         _zygote.set_parent_death_signal(signal.SIGTERM)
         warm_node_imports()
+        if _boot.stopping():
+            # The stop's SystemExit landed in an import that reported it as an ImportError
+            # and fell back (``except ImportError``): the stop still stands.
+            raise SystemExit(0)
         data = b""
         while not data.endswith(b"\n"):
             chunk = os.read(read_fd, 65536)
