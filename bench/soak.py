@@ -3,9 +3,10 @@
 Run: ``python bench/soak.py [--runs 50] [--interrupted 20] [--duration 1]`` (a few minutes).
 Prints one line per run and a summary: hangs (a run that does not end, or a node that needed the
 teardown guard), non-zero exits, lost messages (the recorder's sequence-number count in
-metadata.yaml), processes left behind, and the start-up and stop times.  The node logs of a
-failed run, or of one that took over 1 s from its last step to its exit, are kept in
-``$TMPDIR/uw-soak-kept-PID-runK``.
+metadata.yaml), processes left behind, and the start-up and stop times; a SIGINT that kills
+the interpreter in its own start-up (exit -2, before any code of ours) is counted apart.  The
+node logs of a failed run, or of one that took over 1 s from its last step to its exit, are
+kept in ``$TMPDIR/uw-soak-kept-PID-runK``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import json
 import os
 import random
 import shutil
+import signal
 import statistics
 import sys
 import tempfile
@@ -75,7 +77,13 @@ def main(argv=None) -> int:
             # A run interrupted before its recorder opened the bag has none, rightly; a bag
             # that exists must have lost nothing.
             no_bag_yet = kind == "sigint" and lost is None
-            r["ok"] = (r["rc"] == ok_rc and not r["left_behind"] and not r["guard"]
+            # A SIGINT in the interpreter's own start-up, before any code of ours (the ROS
+            # wheels' .pth re-executes it), kills it by the signal: a shell shows 130, and
+            # nothing may have started.  Counted apart, not as a success of ours.
+            r["killed_in_python_start"] = (kind == "sigint" and r["rc"] == -signal.SIGINT
+                                           and no_bag_yet and not logs.exists())
+            r["ok"] = ((r["rc"] == ok_rc or r["killed_in_python_start"])
+                       and not r["left_behind"] and not r["guard"]
                        and (lost == 0 or no_bag_yet))
             if kind == "run":
                 r["ok"] = r["ok"] and counts.get("/joint_states") == round(args.duration /
@@ -84,9 +92,11 @@ def main(argv=None) -> int:
             stop = (r["exit"] - r["last_step"]) if r["last_step"] is not None else None
             if not r["ok"] or (stop is not None and stop > 1.0):
                 # Keep what the nodes said about a failed or slow run (the rest is deleted).
-                kept = Path(tempfile.gettempdir()) / f"uw-soak-kept-{os.getpid()}-run{k}"
-                shutil.copytree(logs, kept, dirs_exist_ok=True)
-                r["kept"] = str(kept)
+                # (A run stopped before the launcher made its log directory has none.)
+                if logs.is_dir():
+                    kept = Path(tempfile.gettempdir()) / f"uw-soak-kept-{os.getpid()}-run{k}"
+                    shutil.copytree(logs, kept, dirs_exist_ok=True)
+                    r["kept"] = str(kept)
             print(f"{k:3d} {kind:6s} {ctrl:4s} rc={r['rc']:4d} first step "
                   f"{r['first_step'] or float('nan'):5.2f} s, exit {r['exit']:6.2f} s"
                   f" ({stop if stop is not None else float('nan'):4.2f} s after the last "
@@ -107,6 +117,8 @@ def main(argv=None) -> int:
         "failed": sum(not r["ok"] for r in rows),
         "non_zero_exits": sum(r["rc"] != 0 for r in runs)
         + sum(r["rc"] != 130 for r in ints),
+        "sigint_killed_in_python_start": sum(r.get("killed_in_python_start", False)
+                                             for r in ints),
         "hangs_or_guard": sum(r["guard"] for r in rows),
         "left_behind": sum(bool(r["left_behind"]) for r in rows),
         "lost_messages": sum(r["lost"] or 0 for r in rows),
@@ -114,8 +126,8 @@ def main(argv=None) -> int:
         "first_step_max_s": max((r["first_step"] or 0) for r in rows),
         "stop_after_last_step_median_s": med(r["exit"] - r["last_step"] for r in runs
                                              if r["last_step"] is not None),
-        "stop_after_last_step_max_s": max((r["exit"] - r["last_step"]) for r in runs
-                                          if r["last_step"] is not None),
+        "stop_after_last_step_max_s": max((r["exit"] - r["last_step"] for r in runs
+                                           if r["last_step"] is not None), default=None),
         "sigint_to_exit_max_s": max((r["exit"] - r["interrupted_at"]) for r in ints
                                     if r["interrupted_at"] is not None) if ints else None,
         "run_wall_median_s": med(r["exit"] for r in runs),

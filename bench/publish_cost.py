@@ -1,0 +1,100 @@
+"""What a reader costs its publisher: CPU per ``publish`` with 0, 1 and 2 reader processes.
+
+Run: ``python bench/publish_cost.py [--messages 20000] [--repeat 2]`` (under a minute; prints a
+Markdown table).  The publisher sends a pre-serialized Float64MultiArray of 12 values (the
+size of ~/internals) with our writer QoS and Fast DDS profile, in bursts of 20 with a 0.5 ms
+rest; the figure is the publishing thread's own CPU time (``RUSAGE_THREAD``) per message, so
+Fast DDS's threads and the readers' processes are not in it.  The readers run in their own
+process group on the benchmark's own ROS domain and are ended by their ids.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+
+DOMAIN = 40 + os.getpid() % 20
+TOPIC = "/publish_cost"
+
+
+def env() -> dict:
+    from uw_manipulator.nodes._boot import fastdds_profile
+
+    return dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN),
+                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                FASTRTPS_DEFAULT_PROFILES_FILE=str(fastdds_profile()))
+
+
+def reader() -> None:
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+
+    from uw_manipulator.nodes._common import DATA_QOS
+
+    rclpy.init()
+    node = rclpy.create_node(f"reader_{os.getpid()}")
+    node.create_subscription(Float64MultiArray, TOPIC, lambda m: None, DATA_QOS, raw=True)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+
+
+def publish_cost(n_readers: int, n: int) -> float:
+    """Publishing thread's CPU per message (µs) with ``n_readers`` reader processes."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from uw_manipulator.nodes._common import DATA_QOS
+
+    readers = [subprocess.Popen([sys.executable, __file__, "--reader"], env=env(),
+                                start_new_session=True) for _ in range(n_readers)]
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    try:
+        node = rclpy.create_node(f"publisher_{os.getpid()}", context=ctx)
+        pub = node.create_publisher(Float64MultiArray, TOPIC, DATA_QOS)
+        end = time.monotonic() + 60
+        while pub.get_subscription_count() < n_readers and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(1.0)         # the readers' side of the match settles
+        data = serialize_message(Float64MultiArray(data=[0.5] * 12))
+        r0 = resource.getrusage(resource.RUSAGE_THREAD)
+        for i in range(n):
+            pub.publish(data)
+            if i % 20 == 0:
+                time.sleep(0.0005)
+        r1 = resource.getrusage(resource.RUSAGE_THREAD)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        for r in readers:
+            os.killpg(r.pid, signal.SIGINT)
+        for r in readers:
+            r.wait(20)
+    return (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / n * 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--messages", type=int, default=20000)
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--reader", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.reader:
+        return reader()
+    os.environ.update(env())
+    print("| readers | publishing thread CPU per message |\n|---|---|", flush=True)
+    for _ in range(args.repeat):
+        for k in (0, 1, 2):
+            print(f"| {k} | {publish_cost(k, args.messages):.1f} µs |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
