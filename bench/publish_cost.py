@@ -3,16 +3,16 @@
 Run: ``python bench/publish_cost.py [--messages 20000] [--repeat 2]`` (under a minute; prints a
 Markdown table).  The publisher sends a pre-serialized Float64MultiArray of 12 values (the
 size of ~/internals) with our writer QoS and Fast DDS profile, in bursts of 20 with a 0.5 ms
-rest; the figure is the publishing thread's own CPU time (``RUSAGE_THREAD``) per message, so
-Fast DDS's threads and the readers' processes are not in it.  The readers run in their own
-process group on the benchmark's own ROS domain and are ended by their ids.
+rest; the figures are the publishing thread's own CPU time per message (Fast DDS's threads and
+the readers' processes are not in it), for the first message after a rest (a lockstep node's
+publish after its wait) and for the rest of the burst.  The readers run in their own process
+group on the benchmark's own ROS domain and are ended by their ids.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -20,6 +20,7 @@ import time
 
 DOMAIN = 40 + os.getpid() % 20
 TOPIC = "/publish_cost"
+BURST = 20
 
 
 def env() -> dict:
@@ -45,8 +46,9 @@ def reader() -> None:
         pass
 
 
-def publish_cost(n_readers: int, n: int) -> float:
-    """Publishing thread's CPU per message (µs) with ``n_readers`` reader processes."""
+def publish_cost(n_readers: int, n: int) -> tuple[float, float]:
+    """Publishing thread's CPU per message (µs) with ``n_readers`` reader processes: the first
+    of a burst (after a 0.5 ms rest) and the others."""
     import rclpy
     from rclpy.serialization import serialize_message
     from std_msgs.msg import Float64MultiArray
@@ -65,12 +67,18 @@ def publish_cost(n_readers: int, n: int) -> float:
             time.sleep(0.05)
         time.sleep(1.0)         # the readers' side of the match settles
         data = serialize_message(Float64MultiArray(data=[0.5] * 12))
-        r0 = resource.getrusage(resource.RUSAGE_THREAD)
-        for i in range(n):
+        first = rest = 0.0
+        bursts = max(1, n // BURST)
+        for _ in range(bursts):
+            time.sleep(0.0005)
+            c0 = time.thread_time()
             pub.publish(data)
-            if i % 20 == 0:
-                time.sleep(0.0005)
-        r1 = resource.getrusage(resource.RUSAGE_THREAD)
+            c1 = time.thread_time()
+            for _ in range(BURST - 1):
+                pub.publish(data)
+            c2 = time.thread_time()
+            first += c1 - c0
+            rest += c2 - c1
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
@@ -78,7 +86,7 @@ def publish_cost(n_readers: int, n: int) -> float:
             os.killpg(r.pid, signal.SIGINT)
         for r in readers:
             r.wait(20)
-    return (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / n * 1e6
+    return first / bursts * 1e6, rest / (bursts * (BURST - 1)) * 1e6
 
 
 def main() -> None:
@@ -90,10 +98,12 @@ def main() -> None:
     if args.reader:
         return reader()
     os.environ.update(env())
-    print("| readers | publishing thread CPU per message |\n|---|---|", flush=True)
+    print("| readers | CPU of the first publish after a rest | of the next ones |\n|---|---|---|",
+          flush=True)
     for _ in range(args.repeat):
         for k in (0, 1, 2):
-            print(f"| {k} | {publish_cost(k, args.messages):.1f} µs |", flush=True)
+            first, rest = publish_cost(k, args.messages)
+            print(f"| {k} | {first:.1f} µs | {rest:.1f} µs |", flush=True)
 
 
 if __name__ == "__main__":
