@@ -136,3 +136,23 @@ importlib.import_module = import_module
 _boot.run('trajectory', [])
 """, env=graph_env(next_domain()))
     assert r.returncode == 0 and "trajectory" not in r.stdout + r.stderr, r.stdout + r.stderr
+
+
+def test_a_stop_an_import_swallowed_ends_a_node_started_with_python_m():
+    """``python -m uw_manipulator.nodes._boot`` (the launcher's command) runs the module as
+    ``__main__``, a second copy: the stop flag run_node reads must be the one set."""
+    r = _exit_code(SWALLOWING_IMPORT + """
+import importlib, runpy, sys
+real = importlib.import_module
+
+def import_module(name):
+    if name == 'uw_manipulator.nodes.trajectory':
+        importlib.import_module = real
+        swallowed()
+    return real(name)
+
+importlib.import_module = import_module
+sys.argv = ['_boot', 'trajectory']
+runpy.run_module('uw_manipulator.nodes._boot', run_name='__main__', alter_sys=True)
+""", env=graph_env(next_domain()))
+    assert r.returncode == 0 and "trajectory" not in r.stdout + r.stderr, r.stdout + r.stderr

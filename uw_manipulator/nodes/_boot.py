@@ -148,4 +148,8 @@ def run(exe: str, argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run(sys.argv[1], sys.argv[2:]))
+    # Through the package's module, not this ``__main__`` copy: the stop flag that run_node and
+    # the server read is that module's.
+    from uw_manipulator.nodes import _boot
+
+    sys.exit(_boot.run(sys.argv[1], sys.argv[2:]))

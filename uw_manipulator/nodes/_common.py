@@ -477,11 +477,11 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     thread alone, after the callback it was in has finished.  A node may define
     ``after_round()``, run after every wait of its loop.
     """
-    stop = _spin.SignalStop()
     if _boot.stopping():
         # A stop during the imports whose SystemExit an import swallowed (reported as an
         # ImportError and fallen back from): it still stands, and no node is built.
         return 0
+    stop = _spin.SignalStop()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = loop = None
     code = 0
