@@ -65,6 +65,8 @@ def publish_cost(n_readers: int, n: int) -> tuple[float, float]:
         end = time.monotonic() + 60
         while pub.get_subscription_count() < n_readers and time.monotonic() < end:
             time.sleep(0.05)
+        if pub.get_subscription_count() != n_readers:
+            raise RuntimeError(f"{pub.get_subscription_count()} of {n_readers} readers matched")
         time.sleep(1.0)         # the readers' side of the match settles
         data = serialize_message(Float64MultiArray(data=[0.5] * 12))
         first = rest = 0.0
@@ -85,7 +87,11 @@ def publish_cost(n_readers: int, n: int) -> tuple[float, float]:
         for r in readers:
             os.killpg(r.pid, signal.SIGINT)
         for r in readers:
-            r.wait(20)
+            try:
+                r.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(r.pid, signal.SIGKILL)
+                r.wait()
     return first / bursts * 1e6, rest / (bursts * (BURST - 1)) * 1e6
 
 

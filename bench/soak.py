@@ -77,11 +77,13 @@ def main(argv=None) -> int:
             # A run interrupted before its recorder opened the bag has none, rightly; a bag
             # that exists must have lost nothing.
             no_bag_yet = kind == "sigint" and lost is None
-            # A SIGINT in the interpreter's own start-up, before any code of ours (the ROS
-            # wheels' .pth re-executes it), kills it by the signal: a shell shows 130, and
-            # nothing may have started.  Counted apart, not as a success of ours.
+            # A SIGINT in the interpreter's own start-up, before Python's SIGINT handler is in
+            # (the ROS wheels' .pth re-executes the interpreter), kills it by the signal with
+            # nothing said: a shell shows 130, nothing has started.  One in our imports would
+            # print a KeyboardInterrupt traceback.  Counted apart, not as a success of ours.
             r["killed_in_python_start"] = (kind == "sigint" and r["rc"] == -signal.SIGINT
-                                           and no_bag_yet and not logs.exists())
+                                           and no_bag_yet and not logs.exists()
+                                           and not r["stderr"].strip())
             r["ok"] = ((r["rc"] == ok_rc or r["killed_in_python_start"])
                        and not r["left_behind"] and not r["guard"]
                        and (lost == 0 or no_bag_yet))

@@ -377,9 +377,13 @@ def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_
     assert wait_until(controller, 30)
     pid = controller()
     os.kill(pid, signal.SIGSTOP)
-    # A reader made after the freeze gets only states sent after it (volatile durability).
-    graph.probe("after_freeze").wait_for_messages("/joint_states", JointState, 20)
-    os.kill(pid, signal.SIGKILL)
+    try:
+        # A reader made after the freeze gets only states sent after it (volatile durability).
+        # Well within the ~20 s for which the frozen controller's readers stay matched.
+        graph.probe("after_freeze").wait_for_messages("/joint_states", JointState, 20,
+                                                      timeout=15)
+    finally:
+        os.kill(pid, signal.SIGKILL)        # never a stopped process left behind
     out, err = p.communicate(timeout=60)
     assert p.returncode == 1 and "smc_controller failed (exit -9)" in err, out + err
     for name, topic in (("plant", "/joint_states"), ("trajectory", "/reference_trajectory")):
