@@ -268,6 +268,16 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
     graph.procs.append(Proc(run, graph.tmp / "unused.log"))
     cli = node.create_client(GetParameters, "/plant/get_parameters")
     assert spin_until(ex, cli.service_is_ready, 60)
+
+    def answered() -> bool:
+        fut = cli.call_async(GetParameters.Request(names=["dt"]))
+        spin_until(ex, fut.done, 2.0)
+        return fut.done()
+    # One answer before the plant steps (it waits for our subscriber below): a client sees the
+    # service before the service has seen the client's response reader, and a reply sent
+    # meanwhile is lost (a DDS discovery race, not the node's doing). After one answer both
+    # sides are matched, so from here on an unanswered call is the node's fault.
+    assert any(answered() for _ in range(30)), "the plant never answered before stepping"
     node.create_subscription(JointState, "/joint_states", lambda m: None, DATA_QOS)
     replies = silent = 0
     while run.poll() is None:
