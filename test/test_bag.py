@@ -227,6 +227,10 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
     probe.subscribe("/diagnostics", DiagnosticArray)    # before the plant can say anything
+    # Matched before the recorder's first report, so that the freeze follows it closely (made
+    # late, under load, the latched report came ~1,000 steps on and the hold came too late to
+    # prove anything about the histories).
+    probe.subscribe("/recorder/recorded", Clock, latched=True)
     # The plant waits for the probe too (controller, recorder, probe).
     procs = hand_made_graph(graph, tmp_path, duration=1.5, bag=bag,
                             plant_params={"startup_subscribers": 3})
