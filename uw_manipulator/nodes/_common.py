@@ -340,9 +340,12 @@ class SchemaNode(Node):
         any discovery callback in flight while holding the lock that callback needs
         (eProsima/Fast-DDS#6513): a node deleting its participant while a peer leaves can spin
         for ever.  Leaving one after the other, each once the departure before it has been
-        seen, keeps such callbacks out of the way, for a run that ends by itself and for a
-        graph stopped at once (Ctrl-C on ``ros2 launch``) alike.  A node that was killed
-        stays in the graph until its lease ends (20 s): ``give_up()`` ends the wait early."""
+        seen, keeps such callbacks out of the way.  Called for a run that ends by itself (the
+        plant's ``finished``); ``uw-manipulator run`` stops a graph in this order itself.  A
+        graph whose nodes are all signalled at once (Ctrl-C on ``ros2 launch``, a signal to the
+        process group) does not wait: a node stopped alone would wait for peers that stay.  A
+        node that was killed stays in the graph until its lease ends (20 s): ``give_up()`` ends
+        the wait early."""
         rank = names.stop_rank(self.get_name())
         if not rank:
             return
