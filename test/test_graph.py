@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from sensor_msgs.msg import JointState
 
 from conftest import REPO
 from graphutil import Proc, catches, wait_until
-from uw_manipulator import config, graphspec
+from uw_manipulator import config, graphspec, names
 from uw_manipulator.bag import read_metadata, read_run
 from uw_manipulator.launcher import graph_processes
 from uw_manipulator.simulator import simulate
@@ -292,13 +293,28 @@ def test_a_controller_fed_by_two_plants_stops(graph):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signals_end_every_node_with_0(graph, tmp_path, sig):
+    """Every node signalled at once (Ctrl-C on ``ros2 launch``): each exits 0, and they leave
+    the graph one after the other in STOP_ORDER (at once, a node deleting its participant
+    while a peer leaves could spin in destroy_node: Fast-DDS#6513)."""
     procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=tmp_path / "b")
-    graph.probe().wait_for_messages("/joint_states", JointState)
+    probe = graph.probe()
+    probe.wait_for_messages("/joint_states", JointState)
+
+    def present() -> set:
+        return {n for n, _ in probe.node.get_node_names_and_namespaces()} & set(procs)
+    assert wait_until(lambda: present() == set(procs), 30), present()
     for p in procs.values():
         p.signal(sig)
+    left = []
+    while len(left) < len(procs) and any(p.popen.poll() is None for p in procs.values()):
+        left += sorted(set(procs) - present() - set(left), key=names.stop_rank)
+        time.sleep(0.002)
     for name, p in procs.items():
         assert p.wait(30) == 0, f"{name}: {p.text()}"
     assert (tmp_path / "b" / "metadata.yaml").exists()
+    # (Nodes seen gone in the same look are listed in rank order: 2 ms apart at most.)
+    ranks = [names.stop_rank(n) for n in left]
+    assert ranks == sorted(ranks), left
 
 
 @pytest.mark.parametrize("entry", ["launcher", "cli"])

@@ -60,6 +60,9 @@ NAME_DISCOVERY_S = 1.0
 #: have gone from the graph (their node, then their DDS participant) a node still waits.
 PREDECESSOR_TIMEOUT_S = 3.0
 DEPARTURE_SETTLE_S = 0.1
+#: After a stop signal, how long a node waits for one of the nodes that leave before it to
+#: start leaving too (a graph signalled at once) before it takes itself to be stopped alone.
+SIGNALLED_GRACE_S = 0.5
 #: A teardown that takes longer than this is reported with a traceback and exit code 1.
 TEARDOWN_GUARD_S = 10.0
 #: Readiness flags: a late subscriber still gets the last value.
@@ -332,7 +335,8 @@ class SchemaNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         pub.publish(arr)
 
-    def wait_for_predecessors(self, timeout: float, serve=None, give_up=None) -> None:
+    def wait_for_predecessors(self, timeout: float, serve=None, give_up=None,
+                              grace: float | None = None) -> None:
         """Wait (at most ``timeout`` wall s) until the nodes of our namespace that leave a graph
         before us (:data:`uw_manipulator.names.STOP_ORDER`) are gone from the graph.
 
@@ -340,12 +344,13 @@ class SchemaNode(Node):
         any discovery callback in flight while holding the lock that callback needs
         (eProsima/Fast-DDS#6513): a node deleting its participant while a peer leaves can spin
         for ever.  Leaving one after the other, each once the departure before it has been
-        seen, keeps such callbacks out of the way.  Called for a run that ends by itself (the
-        plant's ``finished``); ``uw-manipulator run`` stops a graph in this order itself.  A
-        graph whose nodes are all signalled at once (Ctrl-C on ``ros2 launch``, a signal to the
-        process group) does not wait: a node stopped alone would wait for peers that stay.  A
-        node that was killed stays in the graph until its lease ends (20 s): ``give_up()`` ends
-        the wait early."""
+        seen, keeps such callbacks out of the way: for a run that ends by itself (the plant's
+        ``finished``) and, with ``grace``, after a stop signal (:func:`~uw_manipulator.nodes.
+        _spin.follow_out`: a graph signalled at once, as by Ctrl-C on ``ros2 launch``, leaves in
+        order; a node stopped alone waits ``grace`` s at most for peers that stay).
+        ``uw-manipulator run`` stops a graph in this order itself, so its nodes find their
+        predecessors gone.  A node that was killed stays in the graph until its lease ends
+        (20 s): ``give_up()`` ends the wait early."""
         rank = names.stop_rank(self.get_name())
         if not rank:
             return
@@ -354,7 +359,10 @@ class SchemaNode(Node):
         def before_us(name, namespace):
             r = names.stop_rank(name)
             return namespace == ns and r is not None and r < rank
-        _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S, serve, give_up)
+        if grace is None:
+            _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S, serve, give_up)
+        else:
+            _spin.follow_out(self, before_us, grace, timeout, DEPARTURE_SETTLE_S, serve, give_up)
 
     def wait_for_acks(self, timeout: float, serve=None, give_up=None) -> list[str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
@@ -538,6 +546,9 @@ def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop,
         return stop.count > asked
     if node.leaving_with_graph:
         node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve, insisted)
+    elif signalled:
+        node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve, insisted,
+                                   grace=SIGNALLED_GRACE_S)
     try:
         node.on_shutdown()
     except Exception as exc:  # a failing clean-up must not hide the exit status

@@ -368,6 +368,38 @@ def spin(node, stop: SignalStop | None = None) -> None:
         loop.destroy()
 
 
+def follow_out(node, leaving, grace: float, timeout: float, settle: float, idle=None,
+               give_up=None) -> str:
+    """After a stop signal: leave after the nodes for which ``leaving(name, namespace)`` holds if
+    they are leaving too, without waiting for nodes that stay.
+
+    A graph signalled at once (Ctrl-C on ``ros2 launch``) has its nodes leave one after the
+    other, as a finished run does (:func:`wait_until_gone`): once one of them has left within
+    ``grace`` s, wait for all of them (``timeout`` s in all) and ``settle``.  A node stopped
+    alone sees none of them leave and goes after ``grace``.  Returns ``"absent"`` (none was in
+    the graph: gone before our signal), ``"stayed"``, ``"followed"``, ``"timeout"`` or
+    ``"given up"`` (``give_up()`` became true)."""
+    def present() -> set:
+        return {(n, ns) for n, ns in node.get_node_names_and_namespaces() if leaving(n, ns)}
+    start = time.monotonic()
+    first = present()
+    if not first:
+        return "absent"
+    while not present() < first:
+        if give_up is not None and give_up():
+            return "given up"
+        if time.monotonic() - start >= grace:
+            return "stayed"
+        if idle is not None:
+            idle(5_000_000)
+        else:
+            time.sleep(0.005)
+    rest = max(0.0, timeout - (time.monotonic() - start))
+    if wait_until_gone(node, leaving, rest, settle, idle, give_up):
+        return "followed"
+    return "given up" if give_up is not None and give_up() else "timeout"
+
+
 def wait_until_gone(node, leaving, timeout: float, settle: float, idle=None,
                     give_up=None) -> bool:
     """Wait (at most ``timeout`` wall s) until no node for which ``leaving(name, namespace)``
