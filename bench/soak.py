@@ -4,7 +4,7 @@ Run: ``python bench/soak.py [--runs 50] [--interrupted 20] [--duration 1]`` (a f
 Prints one line per run and a summary: hangs (a run that does not end, or a node that needed the
 teardown guard), non-zero exits, lost messages (the recorder's sequence-number count in
 metadata.yaml), processes left behind, and the start-up and stop times; a SIGINT that kills
-the interpreter in its own start-up (exit -2, before any code of ours) is counted apart.  The
+the interpreter in its own start-up (before any code of ours) is counted apart.  The
 node logs of a failed run, or of one that took over 1 s from its last step to its exit, are
 kept in ``$TMPDIR/uw-soak-kept-PID-runK``.
 """
@@ -77,13 +77,16 @@ def main(argv=None) -> int:
             # A run interrupted before its recorder opened the bag has none, rightly; a bag
             # that exists must have lost nothing.
             no_bag_yet = kind == "sigint" and lost is None
-            # A SIGINT in the interpreter's own start-up, before Python's SIGINT handler is in
-            # (the ROS wheels' .pth re-executes the interpreter), kills it by the signal with
-            # nothing said: a shell shows 130, nothing has started.  One in our imports would
-            # print a KeyboardInterrupt traceback.  Counted apart, not as a success of ours.
-            r["killed_in_python_start"] = (kind == "sigint" and r["rc"] == -signal.SIGINT
-                                           and no_bag_yet and not logs.exists()
-                                           and not r["stderr"].strip())
+            # A SIGINT in the interpreter's own start-up, before any code of ours (the ROS
+            # wheels' .pth re-executes the interpreter): before Python's SIGINT handler is in,
+            # it kills the interpreter with nothing said (a shell shows 130); during site's .pth
+            # files, Python reports a fatal error in init_import_site (exit 1).  One in our
+            # imports would print a KeyboardInterrupt traceback of ours.  Nothing has started.
+            # Counted apart, not as a success of ours.
+            in_python = (r["rc"] == -signal.SIGINT and not r["stderr"].strip()) or (
+                r["rc"] == 1 and "Fatal Python error: init_import_site" in r["stderr"])
+            r["killed_in_python_start"] = (kind == "sigint" and in_python and no_bag_yet
+                                           and not logs.exists())
             r["ok"] = ((r["rc"] == ok_rc or r["killed_in_python_start"])
                        and not r["left_behind"] and not r["guard"]
                        and (lost == 0 or no_bag_yet))
