@@ -385,7 +385,7 @@ def follow_out(node, leaving, grace: float, timeout: float, settle: float, idle=
     first = present()
     if not first:
         return "absent"
-    while not present() < first:
+    while first <= present():             # until one of them has gone
         if give_up is not None and give_up():
             return "given up"
         if time.monotonic() - start >= grace:
