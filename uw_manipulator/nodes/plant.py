@@ -453,7 +453,7 @@ class PlantNode(SchemaNode):
         if tick is None:
             return
         self.recorded_ns[topic] = tick
-        self.slowest_ns = min(t for t in self.recorded_ns.values() if t >= 0)
+        self.slowest_ns = min((t for t in self.recorded_ns.values() if t >= 0), default=None)
         if self.held_since is not None and not self.recorder_behind():
             self.held_s += time.monotonic() - self.held_since
             self.held_since = None
