@@ -18,17 +18,18 @@ import subprocess
 import sys
 import time
 
-DOMAIN = 40 + os.getpid() % 20
+from _graphbench import DOMAIN, kill_group
+from _graphbench import env as node_env
+
 TOPIC = "/publish_cost"
 BURST = 20
 
 
 def env() -> dict:
+    """The benchmark domain's environment, with our Fast DDS writer profile (as every node)."""
     from uw_manipulator.nodes._boot import fastdds_profile
 
-    return dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN),
-                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                FASTRTPS_DEFAULT_PROFILES_FILE=str(fastdds_profile()))
+    return dict(node_env(DOMAIN), FASTRTPS_DEFAULT_PROFILES_FILE=str(fastdds_profile()))
 
 
 def reader() -> None:
@@ -90,8 +91,7 @@ def publish_cost(n_readers: int, n: int) -> tuple[float, float]:
             try:
                 r.wait(20)
             except subprocess.TimeoutExpired:
-                os.killpg(r.pid, signal.SIGKILL)
-                r.wait()
+                kill_group(r)
     return first / bursts * 1e6, rest / (bursts * (BURST - 1)) * 1e6
 
 
