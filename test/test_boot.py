@@ -99,6 +99,18 @@ def swallowed():
             raise ImportError("initialization failed") from exc
     except ImportError:
         pass                        # the importer's fallback
+
+def swallow_in(module):
+    # The stop lands in the node module's import (once), as _boot imports it.
+    import importlib
+    real = importlib.import_module
+
+    def import_module(name, *a):
+        if name == module:
+            importlib.import_module = real
+            swallowed()
+        return real(name, *a)
+    importlib.import_module = import_module
 """
 
 
@@ -124,15 +136,7 @@ def test_a_stop_an_import_swallowed_still_ends_a_node_before_it_is_built():
     """The node's start-up imports swallowed the stop; the node must not be built and run
     (here it would wait for ever for a /clock that never comes)."""
     r = _exit_code(SWALLOWING_IMPORT + """
-import importlib
-real = importlib.import_module
-
-def import_module(name):
-    importlib.import_module = real      # once: the node module's import
-    swallowed()
-    return real(name)
-
-importlib.import_module = import_module
+swallow_in('uw_manipulator.nodes.trajectory')
 _boot.run('trajectory', [])
 """, env=graph_env(next_domain()))
     assert r.returncode == 0 and "trajectory" not in r.stdout + r.stderr, r.stdout + r.stderr
@@ -142,16 +146,8 @@ def test_a_stop_an_import_swallowed_ends_a_node_started_with_python_m():
     """``python -m uw_manipulator.nodes._boot`` (the launcher's command) runs the module as
     ``__main__``, a second copy: the stop flag run_node reads must be the one set."""
     r = _exit_code(SWALLOWING_IMPORT + """
-import importlib, runpy, sys
-real = importlib.import_module
-
-def import_module(name):
-    if name == 'uw_manipulator.nodes.trajectory':
-        importlib.import_module = real
-        swallowed()
-    return real(name)
-
-importlib.import_module = import_module
+import runpy, sys
+swallow_in('uw_manipulator.nodes.trajectory')
 sys.argv = ['_boot', 'trajectory']
 runpy.run_module('uw_manipulator.nodes._boot', run_name='__main__', alter_sys=True)
 """, env=graph_env(next_domain()))
