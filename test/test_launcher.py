@@ -116,3 +116,53 @@ def test_an_interrupted_run_stops_its_nodes_before_its_watcher_leaves(tmp_path):
     assert out.code == 130, out.message
     assert seen == {"running at close": []}
     assert all(c == 0 for c in out.codes.values()), out.codes
+
+
+def test_a_ctrl_c_as_the_zygote_starts_leaves_no_process_behind(tmp_path, monkeypatch):
+    """A SIGINT that arrives the moment the zygote's process exists (the soak found one at
+    0.29 s) is taken once the launcher knows the zygote: the run ends with 130 and the zygote
+    has been reaped.  Before, the KeyboardInterrupt landed inside Zygote() and nobody reaped
+    the process it had just started."""
+    import os
+    import subprocess
+
+    from conftest import REPO
+    from uw_manipulator import launcher
+
+    made = []
+    real_popen = subprocess.Popen
+
+    def popen_then_interrupt(*args, **kwargs):
+        made.append(real_popen(*args, **kwargs))
+        os.kill(os.getpid(), signal.SIGINT)     # as a Ctrl-C right after the fork would
+        return made[-1]
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    monkeypatch.setattr(launcher.subprocess, "Popen", popen_then_interrupt)
+    try:
+        out = launcher.run_graph("smc", [str(REPO / "config" / "paper.yaml")],
+                                 tmp_path / "run", duration=0.05, domain_id=next_domain())
+        assert out.code == 130, out.message
+        assert len(made) == 1
+        assert made[0].poll() is not None, "the zygote was left running"
+        assert all(c == 0 for c in out.codes.values()), out.codes
+    finally:
+        signal.signal(signal.SIGINT, old)
+        for p in made:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_reaping_a_zygote_never_told_the_requests_had_ended_does_not_kill_it(tmp_path):
+    """A graph interrupted before it told its zygote there were no more requests: reaping
+    it says so, and the zygote leaves by itself (exit 0) instead of being killed after the
+    reaping's timeout."""
+    graph = Graph(tmp_path, node_env(None))
+    graph.zygote = Zygote(tmp_path, graph.env, None)
+    try:
+        graph.reap_zygote(timeout=60.0)
+        assert graph.zygote.popen.returncode == 0
+    finally:
+        if graph.zygote.popen.poll() is None:
+            graph.zygote.popen.kill()

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -227,7 +228,8 @@ class Zygote:
     cannot be used (:attr:`note` says why), the graph gets a zygote of its own as without one.
     """
 
-    def __init__(self, run_dir: Path, env: dict, pgid: int | None, server: str | None = None):
+    def __init__(self, run_dir: Path, env: dict, pgid: int | None, server: str | None = None,
+                 spawn: bool = True):
         self.log = run_dir / "zygote.log"
         self.children: dict[str, ForkedProcess] = {}
         self._buf = b""
@@ -237,7 +239,11 @@ class Zygote:
         #: failure.
         self.taken_down = False
         self._env = env
+        self._pgid = pgid
         self._sock = None
+        self._closed = False
+        #: The zygote (or the server's graph handler); None until :meth:`spawn`.
+        self.popen = None
         self._pids = run_dir / PIDS_FILE
         if server is not None and pgid is None:
             sock, reply, self.note = serverlink.connect(server, "graph")
@@ -250,13 +256,24 @@ class Zygote:
                                     f"{server}\n")
                 self._record_pid(self.popen.pid)
                 return
-        log = open(self.log, "w")
-        kw = {"process_group": 0 if pgid is None else pgid}
-        self.popen = subprocess.Popen([sys.executable, *CHILD_FLAGS,
-                                       "uw_manipulator.nodes._zygote"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
-                                      env=env, preexec_fn=die_with_parent, **kw)
-        log.close()
+        if spawn:
+            self.spawn()
+
+    def spawn(self) -> None:
+        """Start the zygote process (nothing to do with a server's graph handler).
+
+        Call it with SIGINT and SIGTERM blocked (:func:`signals_held`) where a Ctrl-C must not
+        lose the process: one that lands inside :class:`subprocess.Popen` or before
+        :attr:`popen` is set leaves a zygote nobody reaps.  The child unblocks them."""
+        if self.popen is not None:
+            return
+        with open(self.log, "w") as log:
+            kw = {"process_group": 0 if self._pgid is None else self._pgid}
+            self.popen = subprocess.Popen([sys.executable, *CHILD_FLAGS,
+                                           "uw_manipulator.nodes._zygote"],
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                          stderr=log, env=self._env,
+                                          preexec_fn=_child_preexec, **kw)
         os.set_blocking(self.popen.stdout.fileno(), False)
 
     def _record_pid(self, pid: int) -> None:
@@ -295,10 +312,17 @@ class Zygote:
         return proc
 
     def close_requests(self) -> None:
-        if self._sock is not None:
-            self._send(b'{"done": true}\n')    # the connection stays: closing it ends the nodes
-        else:
-            self.popen.stdin.close()
+        """No more nodes: the zygote leaves once those it forked have (once only)."""
+        if self._closed or self.popen is None:
+            return
+        self._closed = True
+        try:
+            if self._sock is not None:
+                self._send(b'{"done": true}\n')   # the connection stays: closing it ends the nodes
+            else:
+                self.popen.stdin.close()
+        except OSError:
+            pass                                    # it has left already
 
     def _read(self) -> bytes | None:
         if self._sock is not None:
@@ -351,6 +375,28 @@ class Zygote:
             self._sock.close()
 
 
+#: The signals that stop a graph; held while a process is being made that must not be lost.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def signals_held():
+    """Block :data:`STOP_SIGNALS` in this thread for the block; one that came meanwhile is
+    delivered (as a KeyboardInterrupt, with the CLI's handlers) as it ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _child_preexec() -> None:
+    """In a child of :func:`signals_held`'s thread, before its exec: the signal mask is
+    inherited through fork and exec, so unblock the stop signals, then die with the parent."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    die_with_parent()
+
+
 @dataclass
 class Graph:
     """Node processes in one process group (started one by one, or forked by a zygote)."""
@@ -365,35 +411,40 @@ class Graph:
         """Start the nodes ``[(name, exe, ros_args)]`` as children of one zygote."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.zygote = Zygote(self.run_dir, self.env, self.pgid,
-                             server=paths.server_socket(self.env))
+                             server=paths.server_socket(self.env), spawn=False)
         if self.zygote.note and not serverlink.quiet_refusal(self.env, self.zygote.note):
             print(f"uw-manipulator: {self.zygote.note}; the nodes start without it",
                   file=sys.stderr, flush=True)
-        if self.pgid is None:
-            self.pgid = self.zygote.popen.pid
         out = []
-        for name, exe, ros_args in nodes:
-            log = self.run_dir / f"{name}.log"
-            log.write_text("")
-            argv = ["--ros-args", *ros_args] if ros_args else []
-            proc = NodeProcess(name, self.zygote.request(name, exe, argv, log), log)
-            self.procs.append(proc)
-            out.append(proc)
-        self.zygote.close_requests()
+        # Held until the zygote and every node asked of it are known to stop() and
+        # reap_zygote(): a Ctrl-C inside would leave a process nobody ends (a few ms).
+        with signals_held():
+            self.zygote.spawn()
+            if self.pgid is None:
+                self.pgid = self.zygote.popen.pid
+            for name, exe, ros_args in nodes:
+                log = self.run_dir / f"{name}.log"
+                log.write_text("")
+                argv = ["--ros-args", *ros_args] if ros_args else []
+                proc = NodeProcess(name, self.zygote.request(name, exe, argv, log), log)
+                self.procs.append(proc)
+                out.append(proc)
+            self.zygote.close_requests()
         return out
 
     def start(self, name: str, exe: str, ros_args=()) -> NodeProcess:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log = self.run_dir / f"{name}.log"
-        with open(log, "w") as fh:
+        # Held until the process is in self.procs, which stop() and codes() go by.
+        with open(log, "w") as fh, signals_held():
             kw = {"process_group": 0 if self.pgid is None else self.pgid}
             p = subprocess.Popen(node_command(exe, ros_args), stdout=fh,
                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env=self.env, preexec_fn=die_with_parent, **kw)
-        if self.pgid is None:
-            self.pgid = p.pid
-        proc = NodeProcess(name, p, log)
-        self.procs.append(proc)
+                                 env=self.env, preexec_fn=_child_preexec, **kw)
+            if self.pgid is None:
+                self.pgid = p.pid
+            proc = NodeProcess(name, p, log)
+            self.procs.append(proc)
         return proc
 
     def running(self) -> list[NodeProcess]:
@@ -465,9 +516,12 @@ class Graph:
         return self.codes()
 
     def reap_zygote(self, timeout: float = 5.0) -> None:
-        """The zygote leaves once its children have: wait for it (kill it after ``timeout``)."""
-        if self.zygote is None:
+        """The zygote leaves once its children have and it has no more requests (a run
+        interrupted before it sent them all never told it so): wait for it, kill it after
+        ``timeout``."""
+        if self.zygote is None or self.zygote.popen is None:
             return
+        self.zygote.close_requests()
         try:
             self.zygote.popen.wait(timeout)
         except subprocess.TimeoutExpired:
