@@ -184,6 +184,30 @@ def test_controller_stops_replying_ends_plant_within_timeout(graph):
     assert m and "/joint_states" in m.group(1).split(", "), plant.text()
 
 
+def test_a_plant_asked_for_a_stats_reader_steps_only_once_one_is_matched(graph):
+    """``stats_subscribers`` (what ``run`` sets for its progress monitor): no reader of
+    ``/plant/stats``, no step and a start-up error naming the topic; with one, the run goes
+    ahead (the same trajectory and controller: they serve a restarted plant) and that reader
+    gets the final statistics (every step), the line ``run`` prints."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    graph.node("trajectory")
+    graph.node("smc_controller")
+    plant = graph.node("plant", "-p", "stats_subscribers:=1", "-p", "startup_timeout:=3.0",
+                       "-p", "duration:=0.05")
+    assert plant.wait(60) == 1
+    assert "0 of 1 expected subscribers on /plant/stats" in plant.text(), plant.text()
+    assert "stepping" not in plant.text()
+
+    probe = graph.probe()
+    probe.subscribe("/plant/stats", DiagnosticStatus, latched=True)
+    plant = graph.node("plant", "-p", "stats_subscribers:=1", "-p", "duration:=0.05")
+    assert plant.wait(60) == 0, plant.text()
+    probe.drain()
+    last = {kv.key: kv.value for kv in probe.received["/plant/stats"][-1].values}
+    assert last["steps"] == "50", last
+
+
 def test_second_controller_ends_plant_with_error(graph):
     graph.node("trajectory")
     graph.node("smc_controller")

@@ -63,3 +63,10 @@ def test_recorded_topics_follow_a_namespace_but_clock_stays_global():
     assert "/arm1/effort_controller/commands" in topics
     assert "/arm1/fsmc_controller/internals" in topics
     assert names.plant_finished("/arm1") == "/arm1/plant/finished"
+
+
+def test_a_stats_reader_asked_for_is_waited_for_and_none_by_default():
+    assert "stats_subscribers" not in graphspec.overlay("smc")["plant"]
+    assert graphspec.overlay("smc", stats_readers=1)["plant"]["stats_subscribers"] == 1
+    assert graphspec.overlay("smc", stats_readers=1, plant={"stats_subscribers": 3})["plant"][
+        "stats_subscribers"] == 3

@@ -153,7 +153,7 @@ def cmd_run(args) -> int:
     ns = "/" + args.namespace.strip("/")
     out = run_graph(args.controller, files, run_dir, mode=args.mode, duration=args.duration,
                     bag=bag, domain_id=args.domain_id, namespace=ns,
-                    monitor=prog.monitor(args.domain_id, ns))
+                    monitor=prog.monitor(args.domain_id, ns), stats_readers=1)
     if out.code == 0:
         prog.done(f"finished: {prog.summary()}{out.wall:.1f} s wall"
                   + (f"; bag {bag}" if bag else "") + f"; logs in {run_dir}")
@@ -257,7 +257,7 @@ def cmd_paper(args) -> int:
                             tty=None if jobs == 1 else False)
             res = run_graph(kind, _params_files(["paper.yaml", *extra]), logs_dir / name,
                             duration=args.duration, bag=bags_dir / name, domain_id=domain,
-                            monitor=prog.monitor(domain), stop=stop)
+                            monitor=prog.monitor(domain), stop=stop, stats_readers=1)
             if res.code == 0:
                 prog.done(f"done in {res.wall:.1f} s wall (total {time.monotonic() - t0:.0f} s)")
             else:

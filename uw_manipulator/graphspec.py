@@ -53,16 +53,18 @@ def _counts_asked_for(params, namespace: str):
 
 def overlay(controller: str, *, mode: str | None = None, duration: float | None = None,
             bag: str | Path | None = None, plant: dict | None = None,
-            namespace: str = "/", params=()) -> dict[str, dict]:
+            namespace: str = "/", params=(), stats_readers: int = 0) -> dict[str, dict]:
     """Per-run parameters ``{node: {name: value}}`` of a graph with ``controller`` that runs
     with the parameter files ``params``.
 
     The plant waits for the ready flags of the other nodes (the lockstep start-up handshake)
     and, when recording (``bag`` given), for a second ``joint_states`` subscriber, and the
     trajectory and controller for a second subscriber of their outputs; the recorder
-    subscribes at once to every topic the graph publishes.  The overlay is read last, so a
-    larger count that ``plant`` or ``params`` ask for (a user's Foxglove bridge or probe) is
-    kept.
+    subscribes at once to every topic the graph publishes.  With ``stats_readers``, the plant
+    also waits for that many subscribers of its ``~/stats`` (a progress monitor's: one that
+    matched only after a short run had ended would see no statistics at all).  The overlay is
+    read last, so a larger count that ``plant`` or ``params`` ask for (a user's Foxglove bridge
+    or probe) is kept.
     """
     ctrl = names.CONTROLLERS[controller]
     waited = [names.TRAJECTORY, ctrl] + ([names.RECORDER] if bag is not None else [])
@@ -75,6 +77,9 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     plant_p["wait_for"] = [f"{n}/{names.READY[2:]}" for n in waited]
     plant_p["startup_subscribers"] = at_least(names.PLANT, "startup_subscribers",
                                               2 if bag is not None else 1, plant_p)
+    if stats_readers:
+        plant_p["stats_subscribers"] = at_least(names.PLANT, "stats_subscribers",
+                                                stats_readers, plant_p)
     if mode:
         plant_p["mode"] = mode
     if duration is not None:

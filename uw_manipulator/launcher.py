@@ -559,7 +559,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
               plant_overrides: dict | None = None,
               finish_grace: float = FINISH_GRACE_S,
               stop_timeout: float = STOP_TIMEOUT_S, stop=None,
-              forked: bool = True) -> RunOutcome:
+              forked: bool = True, stats_readers: int = 0) -> RunOutcome:
     """Plant, trajectory, controller (and recorder when ``bag``) as processes; wait for the end.
 
     Parameters
@@ -571,6 +571,9 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
         ``monitor(graph)`` is called once the processes are started and returns an object with
         ``spin_once(timeout_s)`` and ``close()`` (a :class:`~uw_manipulator.nodes.monitor.
         RunMonitor`), turned while the launcher waits: how the caller shows progress.
+    stats_readers : int
+        Subscribers of the plant's ``~/stats`` it waits for before the first step: 1 with a
+        monitor that reads them (else a short run can end before the monitor has matched).
     forked : bool
         Fork the node processes from one warm zygote (default) rather than start each from
         scratch; the same processes either way, the first only sooner.
@@ -594,7 +597,8 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
     graph = Graph(run_dir, env)
     t0 = time.monotonic()
     overlay = graphspec.overlay(controller, mode=mode, duration=duration, bag=bag,
-                                plant=plant_overrides, namespace=namespace, params=params)
+                                plant=plant_overrides, namespace=namespace, params=params,
+                                stats_readers=stats_readers)
     if namespace.strip("/"):
         files += ["-r", f"__ns:=/{namespace.strip('/')}"]
     overlay_file = graphspec.write_overlay(run_dir / "run_overrides.yaml", overlay)

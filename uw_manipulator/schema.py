@@ -176,6 +176,9 @@ PLANT = [
           "s", 0, 3600, True),
     Param("startup_subscribers", 1, "lockstep: number of /joint_states subscriptions to wait "
           "for before the first step (controller, plus recorder when recording)", "", 1, 100),
+    Param("stats_subscribers", 0, "number of ~/stats subscriptions to wait for before the "
+          "first step (uw-manipulator run's progress monitor, which shows the final statistics "
+          "only if it is matched before the plant leaves)", "", 0, 100),
     Param("wait_for", [""], "lockstep: latched std_msgs/Bool ready topics (published by the "
           "trajectory, controller and recorder nodes as ~/ready) to wait for before the "
           "first step; [''] waits only for the graph to look complete"),

@@ -191,6 +191,7 @@ class PlantNode(SchemaNode):
         return (not self.pending_ready
                 and self.cmd_sub.get_publisher_count() >= 1
                 and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
+                and self.stats_pub.get_subscription_count() >= self.values["stats_subscribers"]
                 and self.reaches_graph(self.clock_pub, at_least=1 + self.recorders)
                 and self.count_publishers(self.ref_topic) >= 1
                 # Every state and our ~/ topics reach each subscriber (a recorder, a test
@@ -364,6 +365,10 @@ class PlantNode(SchemaNode):
         if n_sub < self.values["startup_subscribers"]:
             parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
                          f"on {self.state_pub.topic_name}")
+        n_stats = self.stats_pub.get_subscription_count()
+        if n_stats < self.values["stats_subscribers"]:
+            parts.append(f"{n_stats} of {self.values['stats_subscribers']} expected subscribers "
+                         f"on {self.stats_pub.topic_name}")
         if self.lockstep:
             parts += self.deaf_sources()
         matched, needed = self.clock_reaches()
