@@ -68,5 +68,7 @@ def test_recorded_topics_follow_a_namespace_but_clock_stays_global():
 def test_a_stats_reader_asked_for_is_waited_for_and_none_by_default():
     assert "stats_subscribers" not in graphspec.overlay("smc")["plant"]
     assert graphspec.overlay("smc", stats_readers=1)["plant"]["stats_subscribers"] == 1
+    # The recorder subscribes to ~/stats as well: it must not stand in for the monitor.
+    assert graphspec.overlay("smc", bag="b", stats_readers=1)["plant"]["stats_subscribers"] == 2
     assert graphspec.overlay("smc", stats_readers=1, plant={"stats_subscribers": 3})["plant"][
         "stats_subscribers"] == 3

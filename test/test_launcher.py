@@ -123,8 +123,8 @@ def test_a_ctrl_c_as_the_zygote_starts_leaves_no_process_behind(tmp_path, monkey
     0.29 s) is taken once the launcher knows the zygote: the run ends with 130 and the zygote
     has been reaped.  Before, the KeyboardInterrupt landed inside Zygote() and nobody reaped
     the process it had just started."""
-    import os
     import subprocess
+    import threading
 
     from conftest import REPO
     from uw_manipulator import launcher
@@ -134,9 +134,14 @@ def test_a_ctrl_c_as_the_zygote_starts_leaves_no_process_behind(tmp_path, monkey
 
     def popen_then_interrupt(*args, **kwargs):
         made.append(real_popen(*args, **kwargs))
-        os.kill(os.getpid(), signal.SIGINT)     # as a Ctrl-C right after the fork would
+        # As a Ctrl-C right after the fork would; to the main thread, as the CLI's one thread
+        # takes it (a signal to the process could go to pytest-xdist's receiving thread,
+        # which does not hold it).
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
         return made[-1]
 
+    assert threading.current_thread() is threading.main_thread()
+    monkeypatch.setenv("UW_MANIPULATOR_SERVER", "")     # a zygote of our own, not a server's
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     monkeypatch.setattr(launcher.subprocess, "Popen", popen_then_interrupt)
     try:
@@ -145,6 +150,8 @@ def test_a_ctrl_c_as_the_zygote_starts_leaves_no_process_behind(tmp_path, monkey
         assert out.code == 130, out.message
         assert len(made) == 1
         assert made[0].poll() is not None, "the zygote was left running"
+        # Held until every node was asked for: each is known, and ends without failing.
+        assert set(out.codes) == {"plant", "trajectory", "smc_controller"}, out.codes
         assert all(c == 0 for c in out.codes.values()), out.codes
     finally:
         signal.signal(signal.SIGINT, old)

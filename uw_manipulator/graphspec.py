@@ -62,7 +62,8 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     trajectory and controller for a second subscriber of their outputs; the recorder
     subscribes at once to every topic the graph publishes.  With ``stats_readers``, the plant
     also waits for that many subscribers of its ``~/stats`` (a progress monitor's: one that
-    matched only after a short run had ended would see no statistics at all).  The overlay is
+    matched only after a short run had ended would see no statistics at all), besides the
+    recorder's.  The overlay is
     read last, so a larger count that ``plant`` or ``params`` ask for (a user's Foxglove bridge
     or probe) is kept.
     """
@@ -78,8 +79,9 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     plant_p["startup_subscribers"] = at_least(names.PLANT, "startup_subscribers",
                                               2 if bag is not None else 1, plant_p)
     if stats_readers:
+        # The recorder subscribes to ~/stats too: on top of it, as for the states.
         plant_p["stats_subscribers"] = at_least(names.PLANT, "stats_subscribers",
-                                                stats_readers, plant_p)
+                                                stats_readers + (bag is not None), plant_p)
     if mode:
         plant_p["mode"] = mode
     if duration is not None:

@@ -225,7 +225,8 @@ class Zygote:
 
     With ``server`` (a socket path), a warm server's graph handler takes that part
     (:mod:`uw_manipulator.nodes._server`) and nothing is imported here at all; when the server
-    cannot be used (:attr:`note` says why), the graph gets a zygote of its own as without one.
+    cannot be used (:attr:`note` says why), the graph gets a zygote of its own as without one,
+    started at once or, with ``spawn=False``, by :meth:`spawn`.
     """
 
     def __init__(self, run_dir: Path, env: dict, pgid: int | None, server: str | None = None,
@@ -288,7 +289,9 @@ class Zygote:
 
     def _send(self, data: bytes) -> None:
         if self._sock is not None:
-            self._sock.setblocking(True)
+            # Bounded: requests are sent with the stop signals held (a hung server's handler
+            # would otherwise leave a command that only SIGKILL ends).
+            self._sock.settimeout(serverlink.TIMEOUT_S)
             try:
                 self._sock.sendall(data)
             finally:
@@ -382,9 +385,16 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 @contextmanager
 def signals_held():
     """Block :data:`STOP_SIGNALS` in this thread for the block; one that came meanwhile is
-    delivered (as a KeyboardInterrupt, with the CLI's handlers) as it ends."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    delivered (as a KeyboardInterrupt, with the CLI's handlers) as it ends.
+
+    It holds a signal sent to the process only while no other thread has them unblocked
+    (``run``'s main thread, before its monitor exists); ``paper``'s graphs run in worker
+    threads and stop by an event instead."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, ())     # the mask, unchanged
     try:
+        # Inside the try: the call itself may raise a KeyboardInterrupt that was pending,
+        # after the mask has changed.
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
@@ -572,8 +582,9 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
         ``spin_once(timeout_s)`` and ``close()`` (a :class:`~uw_manipulator.nodes.monitor.
         RunMonitor`), turned while the launcher waits: how the caller shows progress.
     stats_readers : int
-        Subscribers of the plant's ``~/stats`` it waits for before the first step: 1 with a
-        monitor that reads them (else a short run can end before the monitor has matched).
+        Subscribers of the plant's ``~/stats`` it waits for before the first step, besides the
+        recorder: 1 with a monitor that reads them (else a short run can end before the
+        monitor has matched).
     forked : bool
         Fork the node processes from one warm zygote (default) rather than start each from
         scratch; the same processes either way, the first only sooner.

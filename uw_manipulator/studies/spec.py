@@ -30,8 +30,9 @@ TOLERANCE = 0.05
 NOT_VARIED = {"dt": "the control period is shared by every node: set it in a base file",
               "duration": "the spec's duration sets it"}
 OFFLINE_UNUSED = {"mode", "command_timeout", "startup_timeout", "startup_subscribers",
-                  "wait_for", "max_command", "on_bad_command", "publish_breakdown",
-                  "publish_markers", "marker_period", "stats_period", "lookahead"}
+                  "stats_subscribers", "max_recorder_lag", "wait_for", "max_command",
+                  "on_bad_command", "publish_breakdown", "publish_markers", "marker_period",
+                  "stats_period", "lookahead"}
 DISTRIBUTIONS = ("grid", "uniform", "normal", "relative")
 SEARCHES = ("uniform", "log_uniform")
 
