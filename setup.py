@@ -94,5 +94,5 @@ setup(
     maintainer_email="dev@uw-manipulator.invalid",
     description="Underwater two-link manipulator simulation with SMC and fuzzy SMC on ROS 2",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["uw-manipulator = uw_manipulator.cli:main"]},
+    entry_points={"console_scripts": ["uw-manipulator = uw_manipulator.cli:entry"]},
 )

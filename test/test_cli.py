@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import REPO
 from uw_manipulator.simulator import SimResult
@@ -102,3 +103,20 @@ def test_the_command_takes_the_signals_before_it_parses_its_arguments():
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 130, (sig, out.returncode, out.stderr)
         assert "interrupted" in out.stderr
+
+
+@pytest.mark.parametrize("with_rclpy", [True, False])
+def test_the_script_keeps_exit_code_and_output_and_skips_the_teardown_after_rclpy(with_rclpy):
+    """``entry`` (the console script): the command's exit code and every byte it printed
+    (a pipe: block-buffered) survive; a process that loaded rclpy skips the interpreter's
+    teardown (an atexit handler stands for it), any other exits as usual."""
+    code = ("import atexit, sys\n"
+            + ("import rclpy\n" if with_rclpy else "")
+            + "from uw_manipulator import cli\n"
+            "atexit.register(lambda: print(' teardown', end=''))\n"
+            "cli.main = lambda: (print('last line', end=''), 3)[1]\n"
+            "cli.entry()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 3, r.stderr
+    assert r.stdout == ("last line" if with_rclpy else "last line teardown"), r.stdout

@@ -500,5 +500,24 @@ def _main(argv: list[str]) -> int:
         return 130
 
 
+def entry() -> None:
+    """The ``uw-manipulator`` script: :func:`main`, then the process's exit.
+
+    A command that loaded rclpy (``run``, ``paper``, ``replay``: their progress monitor or
+    player, closed by then) ends with ``os._exit`` once its output is flushed, as the nodes do
+    (:mod:`uw_manipulator.nodes._boot`): the interpreter's teardown of rclpy and Fast DDS
+    (module clean-up, Fast DDS's factory destructor, which sleeps 100 ms) took 0.12 s after
+    the last line of every such command and releases nothing that outlives the process."""
+    code = main()
+    if "rclpy" in sys.modules and isinstance(code, int):
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
