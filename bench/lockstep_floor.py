@@ -93,7 +93,8 @@ def trajectory(node, topics) -> None:
 
     def on_clock(m):
         t_ns = stamp_ns(m.clock)
-        for t in (t_ns, t_ns + DT_NS):          # lookahead 1, like the real trajectory
+        # Lookahead 1 (the trajectory's default until 2026-12-21): one reference a tick.
+        for t in (t_ns, t_ns + DT_NS):
             if t not in sent:
                 sent.add(t)
                 set_stamp(msg.header.stamp, t)

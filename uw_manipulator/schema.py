@@ -230,7 +230,7 @@ TRAJECTORY = [
     _STOP_WITH_PLANT,
     _READY_SUBSCRIBERS,
     _nice(10),
-    Param("lookahead", 1, "also publish the references of this many following steps "
+    Param("lookahead", 4, "also publish the references of this many following steps "
           "(t_k + j·dt) on each /clock tick, so the controller has its reference before the "
           "state arrives and the trajectory is off the lockstep critical path; 0: only t_k",
           "", 0, 100),
