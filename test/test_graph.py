@@ -272,6 +272,56 @@ def test_a_graph_held_for_its_recorder_is_not_taken_for_the_newcomer(graph, tmp_
     steps_on_then_stops_cleanly(probe, procs)
 
 
+def test_a_second_plants_first_tick_and_state_do_not_restart_the_graph(graph):
+    """While the graph's plant is there, a tick and a state of t=0 from a second publisher
+    (another graph's plant, before it refuses itself) are ignored, not taken for our plant
+    started again: a 1-in-25 failure of the test above, whose first graph never stepped again
+    after the newcomer's first step had reset its trajectory and controller."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray
+
+    from uw_manipulator.nodes._common import DATA_QOS
+
+    traj = graph.node("trajectory", "--params-file", PAPER)
+    ctrl = graph.node("smc_controller", "--params-file", PAPER)
+    ours, other = graph.probe("ours"), graph.probe("other")
+    ours.subscribe("/effort_controller/commands", Float64MultiArray)
+
+    def publishers(probe):
+        return (probe.node.create_publisher(Clock, "/clock", DATA_QOS),
+                probe.node.create_publisher(JointState, "/joint_states", DATA_QOS))
+
+    def matched(pubs):
+        return all(p.get_subscription_count() >= 1 for p in pubs)
+
+    def step(pubs, t_ns: int) -> None:
+        stamp = Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9)
+        pubs[0].publish(Clock(clock=stamp))
+        js = JointState(name=["joint1", "joint2"], position=[0.1, 0.2], velocity=[0.0, 0.0])
+        js.header.stamp = stamp
+        pubs[1].publish(js)
+
+    mine = publishers(ours)
+    assert ours.spin_until(lambda: matched(mine), 60)
+    ours.wait_ready("/trajectory/ready")
+    ours.wait_ready("/smc_controller/ready")
+    step(mine, 200_000_000)         # our plant's step at t = 0.2 s: answered
+    ours.wait_for_messages("/effort_controller/commands", Float64MultiArray, 1)
+    # The other plant appears, sends its first step and refuses itself, all within the 2 s
+    # for which the nodes bear a second publisher (SOLE_SOURCE_GRACE_S).
+    theirs = publishers(other)
+    assert other.spin_until(lambda: matched(theirs), 60)
+    step(theirs, 0)
+    assert wait_until(lambda: "ignored a tick" in traj.text()
+                      and "ignored a state" in ctrl.text(), 30), traj.text() + ctrl.text()
+    for pub in theirs:
+        other.node.destroy_publisher(pub)
+    step(mine, 201_000_000)         # ours goes on, and is answered
+    ours.wait_for_messages("/effort_controller/commands", Float64MultiArray, 2)
+    assert "went back" not in traj.text() + ctrl.text(), traj.text() + ctrl.text()
+    assert traj.popen.poll() is None and ctrl.popen.poll() is None, traj.text() + ctrl.text()
+
+
 def test_the_recorder_marks_a_bag_with_two_sources_of_clock(graph, tmp_path):
     from rosgraph_msgs.msg import Clock
 

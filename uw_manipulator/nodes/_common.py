@@ -259,6 +259,22 @@ class SchemaNode(Node):
         self.finished_sub = self.create_subscription(Bool, names.plant_finished_relative(),
                                                      on_msg, LATCHED_QOS)
 
+    def older_from_a_second_source(self, sub, t_ns: int, last_ns: int, what: str) -> bool:
+        """Whether a message of ``sub`` stamped ``t_ns``, before the last one taken
+        (``last_ns``), is to be ignored: it would start a new run, but ``sub`` has another
+        publisher too.  A plant started again sends its first tick after ours has left; one
+        that comes while ours is still there is another graph's plant, which refuses itself
+        within moments (:meth:`watch_single_source` ends us if it stays).  Taken as a new run,
+        its tick 0 reset the trajectory and controller of the graph that was there first,
+        which then never stepped again."""
+        if sub.get_publisher_count() <= 1:
+            return False
+        self.warn_throttled(f"second:{sub.topic_name}", (
+            f"ignored {what} at t={t_ns / 1e9:.6f} s on {sub.topic_name}, before the last one "
+            f"(t={last_ns / 1e9:.6f} s), while {sub.get_publisher_count()} publishers share "
+            "it: another graph's plant, not ours started again"))
+        return True
+
     def watch_single_source(self, sub, what: str) -> None:
         """End the node (exit 1) when ``sub`` has had more than one publisher for
         ``SOLE_SOURCE_GRACE_S``: two graphs on one ROS domain would otherwise mix their data

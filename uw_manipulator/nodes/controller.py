@@ -67,6 +67,7 @@ class ControllerNode(SchemaNode):
         self.signal_ready_when_connected(subs, f"{subs[0].topic_name} and {subs[1].topic_name}",
                                          publishers=[self.cmd_pub, self.int_pub],
                                          at_least=[n_out, n_out - 1])
+        self.state_sub = subs[0]
         self.watch_single_source(subs[0], "states")
         self.follow_plant(self.on_plant_finished)
         self.answered = 0
@@ -113,6 +114,8 @@ class ControllerNode(SchemaNode):
         if t_ns < 0:                # ROS time is never negative (rclpy raises on it)
             return self.reject("joint state", f"negative stamp {t_ns} ns")
         if t_ns < self.last_ns:
+            if self.older_from_a_second_source(self.state_sub, t_ns, self.last_ns, "a state"):
+                return
             self.new_run(t_ns)
         self.set_sim_time_ns(t_ns)
         if names == JOINT_NAMES:

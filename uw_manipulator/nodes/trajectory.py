@@ -72,6 +72,8 @@ class TrajectoryNode(SchemaNode):
             self.warn_throttled("bad_tick", f"ignored a tick on {self.sub.topic_name}: {exc}")
             return
         if t_ns < self.last_tick:
+            if self.older_from_a_second_source(self.sub, t_ns, self.last_tick, "a tick"):
+                return
             # A plant started again: a new run from its first tick.
             self.get_logger().info(f"sim time went back from {ns_to_s(self.last_tick):.6f} s to "
                                    f"{ns_to_s(t_ns):.6f} s: a new run, starting over")
