@@ -19,12 +19,11 @@ import signal
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from uw_manipulator import graphspec, names, paths, serverlink
-from uw_manipulator.nodes._zygote import die_with_parent
+from uw_manipulator.nodes._zygote import signals_held, unblocked_child
 
 #: How long the other nodes of a finished run get to exit by themselves (s): they leave once
 #: their last messages are acknowledged, the recorder once it has written them.
@@ -274,7 +273,7 @@ class Zygote:
                                            "uw_manipulator.nodes._zygote"],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                           stderr=log, env=self._env,
-                                          preexec_fn=_child_preexec, **kw)
+                                          preexec_fn=unblocked_child, **kw)
         os.set_blocking(self.popen.stdout.fileno(), False)
 
     def _record_pid(self, pid: int) -> None:
@@ -378,35 +377,6 @@ class Zygote:
             self._sock.close()
 
 
-#: The signals that stop a graph; held while a process is being made that must not be lost.
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-@contextmanager
-def signals_held():
-    """Block :data:`STOP_SIGNALS` in this thread for the block; one that came meanwhile is
-    delivered (as a KeyboardInterrupt, with the CLI's handlers) as it ends.
-
-    It holds a signal sent to the process only while no other thread has them unblocked
-    (``run``'s main thread, before its monitor exists); ``paper``'s graphs run in worker
-    threads and stop by an event instead."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, ())     # the mask, unchanged
-    try:
-        # Inside the try: the call itself may raise a KeyboardInterrupt that was pending,
-        # after the mask has changed.
-        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _child_preexec() -> None:
-    """In a child of :func:`signals_held`'s thread, before its exec: the signal mask is
-    inherited through fork and exec, so unblock the stop signals, then die with the parent."""
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
-    die_with_parent()
-
-
 @dataclass
 class Graph:
     """Node processes in one process group (started one by one, or forked by a zygote)."""
@@ -450,7 +420,7 @@ class Graph:
             kw = {"process_group": 0 if self.pgid is None else self.pgid}
             p = subprocess.Popen(node_command(exe, ros_args), stdout=fh,
                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env=self.env, preexec_fn=_child_preexec, **kw)
+                                 env=self.env, preexec_fn=unblocked_child, **kw)
             if self.pgid is None:
                 self.pgid = p.pid
             proc = NodeProcess(name, p, log)

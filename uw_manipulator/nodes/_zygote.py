@@ -22,6 +22,7 @@ children, and BLAS threads are kept off (``OPENBLAS_NUM_THREADS=1``, set by the 
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import os
@@ -281,8 +282,33 @@ def fork() -> int:
     return os.fork()
 
 
-#: The signals that stop a node.
+#: The signals that stop a node (and a graph).
 STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
+@contextlib.contextmanager
+def signals_held():
+    """Block :data:`STOP_SIGNALS` in this thread for the block; one that came meanwhile is
+    delivered (with the process's handlers) as it ends.
+
+    It holds a signal sent to the process only while no other thread has them unblocked (the
+    launcher's ``run``: its main thread, before its monitor exists; ``paper``'s graphs run in
+    worker threads and stop by an event instead)."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, ())     # the mask, unchanged
+    try:
+        # Inside the try: the call itself may raise for a signal that was pending, after the
+        # mask has changed.
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def unblocked_child() -> None:
+    """``preexec_fn`` of a process started inside :func:`signals_held`: the signal mask is
+    inherited through fork and exec, so unblock the stop signals, then die with the parent."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    die_with_parent()
 
 
 def fork_child(request: dict, close=()) -> int:
@@ -293,17 +319,12 @@ def fork_child(request: dict, close=()) -> int:
     The stop signals are blocked across the fork: one that reaches the child before it has
     its own handlers waits until :func:`child` has them (it would otherwise meet the parent's
     handler, or be swallowed inside ``os.fork``'s at-fork hooks, and the node would run on)."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-    try:
+    with signals_held():
         pid = fork()
-    except BaseException:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        raise
-    if pid == 0:
-        for s in close:
-            s.close()
-        child(request)
-    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        if pid == 0:            # never returns: the mask stays blocked until child() has handlers
+            for s in close:
+                s.close()
+            child(request)
     return pid
 
 
