@@ -510,12 +510,8 @@ def entry() -> None:
     the last line of every such command and releases nothing that outlives the process."""
     code = main()
     if "rclpy" in sys.modules and isinstance(code, int):
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
-        os._exit(code)
+        from uw_manipulator.nodes import _boot
+        _boot.end_process(code)
     sys.exit(code)
 
 

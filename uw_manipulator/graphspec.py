@@ -63,9 +63,8 @@ def overlay(controller: str, *, mode: str | None = None, duration: float | None 
     subscribes at once to every topic the graph publishes.  With ``stats_readers``, the plant
     also waits for that many subscribers of its ``~/stats`` (a progress monitor's: one that
     matched only after a short run had ended would see no statistics at all), besides the
-    recorder's.  The overlay is
-    read last, so a larger count that ``plant`` or ``params`` ask for (a user's Foxglove bridge
-    or probe) is kept.
+    recorder's.  The overlay is read last, so a larger count that ``plant`` or ``params`` ask
+    for (a user's Foxglove bridge or probe) is kept.
     """
     ctrl = names.CONTROLLERS[controller]
     waited = [names.TRAJECTORY, ctrl] + ([names.RECORDER] if bag is not None else [])

@@ -267,12 +267,13 @@ class SchemaNode(Node):
         within moments (:meth:`watch_single_source` ends us if it stays).  Taken as a new run,
         its tick 0 reset the trajectory and controller of the graph that was there first,
         which then never stepped again."""
-        if sub.get_publisher_count() <= 1:
+        n = sub.get_publisher_count()
+        if n <= 1:
             return False
         self.warn_throttled(f"second:{sub.topic_name}", (
             f"ignored {what} at t={t_ns / 1e9:.6f} s on {sub.topic_name}, before the last one "
-            f"(t={last_ns / 1e9:.6f} s), while {sub.get_publisher_count()} publishers share "
-            "it: another graph's plant, not ours started again"))
+            f"(t={last_ns / 1e9:.6f} s), while {n} publishers share it: another graph's "
+            "plant, not ours started again"))
         return True
 
     def watch_single_source(self, sub, what: str) -> None:

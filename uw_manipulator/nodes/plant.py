@@ -190,8 +190,7 @@ class PlantNode(SchemaNode):
     def graph_ready(self) -> bool:
         return (not self.pending_ready
                 and self.cmd_sub.get_publisher_count() >= 1
-                and self.state_pub.get_subscription_count() >= self.values["startup_subscribers"]
-                and self.stats_pub.get_subscription_count() >= self.values["stats_subscribers"]
+                and not self.short_of_subscribers()
                 and self.reaches_graph(self.clock_pub, at_least=1 + self.recorders)
                 and self.count_publishers(self.ref_topic) >= 1
                 # Every state and our ~/ topics reach each subscriber (a recorder, a test
@@ -200,6 +199,18 @@ class PlantNode(SchemaNode):
                 and self.reaches_graph(self.breakdown_pub, self.recorders)
                 and self.reaches_graph(self.marker_pub, self.recorders)
                 and (not self.lockstep or not self.deaf_sources()))
+
+    def short_of_subscribers(self) -> list[str]:
+        """The publishers with fewer subscriptions than their parameter asks for before the
+        first step (``startup_subscribers`` on the states, ``stats_subscribers`` on
+        ``~/stats``), each as "n of m expected subscribers on TOPIC"."""
+        out = []
+        for pub, param in ((self.state_pub, "startup_subscribers"),
+                           (self.stats_pub, "stats_subscribers")):
+            n, want = pub.get_subscription_count(), self.values[param]
+            if n < want:
+                out.append(f"{n} of {want} expected subscribers on {pub.topic_name}")
+        return out
 
     def deaf_sources(self) -> list[str]:
         """Nodes that publish our commands (references) but do not show a subscription to our
@@ -361,14 +372,7 @@ class PlantNode(SchemaNode):
             parts.append(f"no trajectory publishes on {self.ref_topic}")
         if self.pending_ready:
             parts.append(f"not ready: {', '.join(sorted(self.pending_ready))}")
-        n_sub = self.state_pub.get_subscription_count()
-        if n_sub < self.values["startup_subscribers"]:
-            parts.append(f"{n_sub} of {self.values['startup_subscribers']} expected subscribers "
-                         f"on {self.state_pub.topic_name}")
-        n_stats = self.stats_pub.get_subscription_count()
-        if n_stats < self.values["stats_subscribers"]:
-            parts.append(f"{n_stats} of {self.values['stats_subscribers']} expected subscribers "
-                         f"on {self.stats_pub.topic_name}")
+        parts += self.short_of_subscribers()
         if self.lockstep:
             parts += self.deaf_sources()
         matched, needed = self.clock_reaches()
