@@ -112,10 +112,11 @@ def test_the_recorder_is_forked_before_the_numerics_are_loaded():
 TAKEN_DOWN_PROBE = """
 import json, os, signal, sys, time
 from uw_manipulator.nodes import _zygote
+from uw_manipulator.stopsignals import STOP_SIGNALS
 
 def child(req):                     # stands in for the recorder: stops at SIGTERM, exit 0
     signal.signal(signal.SIGTERM, lambda *a: os._exit(0))
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, _zygote.STOP_SIGNALS)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     time.sleep(30)
     os._exit(3)
 

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from uw_manipulator import graphspec, names, paths, serverlink
-from uw_manipulator.nodes._zygote import signals_held, unblocked_child
+from uw_manipulator.nodes._zygote import unblocked_child
+from uw_manipulator.stopsignals import signals_held
 
 #: How long the other nodes of a finished run get to exit by themselves (s): they leave once
 #: their last messages are acknowledged, the recorder once it has written them.

@@ -13,6 +13,7 @@ import socket
 import sys
 
 from uw_manipulator import paths
+from uw_manipulator.stopsignals import STOP_SIGNALS
 
 #: Longest wait for a server's answer to the hello (s); then the command does without it.
 TIMEOUT_S = 10.0
@@ -100,7 +101,7 @@ def run_command(argv: list[str]) -> int | None:
         except ProcessLookupError:
             pass
     # Before the request goes: a Ctrl-C from then on is the command's.
-    old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, forward) for s in STOP_SIGNALS}
     try:
         socket.send_fds(sock, [(json.dumps(request) + "\n").encode()], [0, 1, 2])
         sock.settimeout(None)

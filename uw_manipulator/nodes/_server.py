@@ -49,6 +49,7 @@ import time
 
 from uw_manipulator import names, paths, serverlink
 from uw_manipulator.nodes import _boot, _zygote
+from uw_manipulator.stopsignals import STOP_SIGNALS
 
 #: Node processes a ready handler keeps waiting: plant, trajectory, controller and recorder.
 WARM_NODES = 4
@@ -344,7 +345,7 @@ def serve(path: str, log=sys.stderr) -> int:
 
     def on_signal(signum, frame):
         stop.append(signum)
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # HUP: its terminal closed
+    for sig in (*STOP_SIGNALS, signal.SIGHUP):   # HUP: its terminal closed
         signal.signal(sig, on_signal)
     try:
         _zygote.preload()

@@ -30,6 +30,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import HistoryPolicy
 from rclpy.subscription import Subscription
 
+from uw_manipulator.stopsignals import STOP_SIGNALS
+
 #: Most messages one wait takes from a subscription (KEEP_ALL, or a deeper history).
 MAX_BURST = 100_000
 #: Upper bound on one wait (ns): the loop re-checks the context at least this often.
@@ -119,8 +121,6 @@ class SignalStop:
     acknowledgements.  An inherited SIG_IGN (a background job) is overridden, as rclpy does.
     """
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
     def __init__(self):
         self.signum: int | None = None
         #: Stop signals seen so far (by the watcher thread).
@@ -132,7 +132,7 @@ class SignalStop:
         os.set_blocking(w, False)
         self._r = r
         signal.set_wakeup_fd(w, warn_on_full_buffer=False)
-        for s in self.SIGNALS:
+        for s in STOP_SIGNALS:
             signal.signal(s, self._handler)
         threading.Thread(target=self._watch, name="uw-signals", daemon=True).start()
 
@@ -152,7 +152,7 @@ class SignalStop:
     def _watch(self) -> None:
         while True:
             data = os.read(self._r, 64)
-            hit = [b for b in data if b in self.SIGNALS]
+            hit = [b for b in data if b in STOP_SIGNALS]
             if not hit:
                 continue
             with self._lock:

@@ -22,7 +22,6 @@ children, and BLAS threads are kept off (``OPENBLAS_NUM_THREADS=1``, set by the 
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import json
 import os
@@ -32,6 +31,7 @@ import sys
 import time
 
 from uw_manipulator import names
+from uw_manipulator.stopsignals import STOP_SIGNALS, signals_held
 
 
 def set_parent_death_signal(sig: int) -> None:
@@ -280,28 +280,6 @@ def fork() -> int:
     gc.collect()
     gc.freeze()
     return os.fork()
-
-
-#: The signals that stop a node (and a graph).
-STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
-
-
-@contextlib.contextmanager
-def signals_held():
-    """Block :data:`STOP_SIGNALS` in this thread for the block; one that came meanwhile is
-    delivered (with the process's handlers) as it ends.
-
-    It holds a signal sent to the process only while no other thread has them unblocked (the
-    launcher's ``run``: its main thread, before its monitor exists; ``paper``'s graphs run in
-    worker threads and stop by an event instead)."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, ())     # the mask, unchanged
-    try:
-        # Inside the try: the call itself may raise for a signal that was pending, after the
-        # mask has changed.
-        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def unblocked_child() -> None:
