@@ -7,6 +7,8 @@ import signal
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
@@ -170,6 +172,32 @@ def test_log_clock_logs_at_the_tick_sent_before_not_the_one_taken_last():
     assert lc.log_time(1_000, stamp_ns=10**18) == 1_000
     assert lc.log_time(1_000, stamp_ns=0) == 1_000
     assert LogClock(max_stamp_lead_ns=0).log_time(1_000, stamp_ns=2_000) == 1_000
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 60), min_size=1, max_size=40), st.integers(1, 8),
+       st.lists(st.integers(-5, 70), min_size=1, max_size=20))
+def test_log_clock_finds_the_latest_tick_sent_before_among_many(sources, history, queries):
+    """The lookup against the plain definition: the tick of the latest /clock (by source time;
+    of equal ones the last noted) not after the message, an older one before those it must
+    remember;
+    a /clock out of order (a second writer) takes its place; the newest ``history`` ticks are
+    always remembered."""
+    lc = LogClock(history=history)
+    noted = []                                      # (source, order noted, tick)
+    for k, src in enumerate(sources):
+        lc.tick(src, 1_000 * k)
+        noted.append((src, k, 1_000 * k))
+    noted.sort()
+    newest = noted[-history:]
+    for q in queries:
+        before = [tick for src, _, tick in noted if src <= q]
+        if q >= newest[0][0]:                       # within what must be remembered
+            assert lc.sent_time(q) == before[-1]
+        else:                                       # before those: an older one
+            assert lc.sent_time(q) in {tick for src, _, tick in noted if src <= newest[0][0]}
+    assert lc.last_source_ns == noted[-1][0]
+    assert lc.settled(noted[-1][0] - 1) and not lc.settled(noted[-1][0])
 
 
 def test_cdr_stamp_is_read_without_decoding():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections import deque
+import bisect
 
 from uw_manipulator.serialized import MalformedMessage, stamp_ns
 
@@ -33,7 +33,8 @@ class LogClock:
         Largest lead of a header stamp over the time of sending that is taken as the log time
         (ns); 0 never uses stamps.
     history : int
-        Ticks remembered; a message sent before the oldest of them is logged at that one.
+        Ticks remembered (at least); a message sent before the oldest of them is logged at
+        that one.
 
     Notes
     -----
@@ -47,31 +48,43 @@ class LogClock:
 
     def __init__(self, max_stamp_lead_ns: int = 1_000_000_000, history: int = 100_000):
         self.max_stamp_lead_ns = int(max_stamp_lead_ns)
-        self._ticks: deque[tuple[int, int]] = deque(maxlen=history)
+        self.history = int(history)
+        # Source times (ascending) and their ticks, side by side for bisect: a recorder that
+        # fell behind looks a message up among hundreds of ticks taken in the same wake-up.
+        self._src: list[int] = []
+        self._tick: list[int] = []
 
     def tick(self, source_ns: int, tick_ns: int) -> None:
         """Note a ``/clock`` message: sent at wall time ``source_ns``, for sim time ``tick_ns``."""
-        self._ticks.append((int(source_ns), int(tick_ns)))
+        source_ns, tick_ns = int(source_ns), int(tick_ns)
+        if self._src and source_ns < self._src[-1]:
+            # Not after the last one (only a second /clock writer does that): in its place.
+            i = bisect.bisect_right(self._src, source_ns)
+            self._src.insert(i, source_ns)
+            self._tick.insert(i, tick_ns)
+        else:
+            self._src.append(source_ns)
+            self._tick.append(tick_ns)
+        if len(self._src) >= 2 * self.history:      # forget the oldest, a half at a time
+            del self._src[:-self.history], self._tick[:-self.history]
 
     @property
     def last_source_ns(self) -> int | None:
         """Source timestamp (wall ns) of the latest tick, ``None`` before the first."""
-        return self._ticks[-1][0] if self._ticks else None
+        return self._src[-1] if self._src else None
 
     def settled(self, source_ns: int) -> bool:
         """Whether a message sent at wall time ``source_ns`` has its final :meth:`sent_time`:
         a tick sent after it is known."""
-        return bool(self._ticks) and self._ticks[-1][0] > source_ns
+        return bool(self._src) and self._src[-1] > source_ns
 
     def sent_time(self, source_ns: int) -> int | None:
         """Sim time (ns) at which a message sent at wall time ``source_ns`` was sent: the tick of
         the latest /clock sent before it; ``None`` before any tick is known."""
-        if not self._ticks:
+        if not self._src:
             return None
-        for src, tick in reversed(self._ticks):     # the match is almost always the last one
-            if src <= source_ns:
-                return tick
-        return self._ticks[0][1]
+        i = bisect.bisect_right(self._src, source_ns)
+        return self._tick[i - 1] if i else self._tick[0]
 
     def log_time(self, sent_ns: int, stamp_ns: int | None = None) -> int:
         """Log time (ns) of a message sent at sim time ``sent_ns`` with header stamp
