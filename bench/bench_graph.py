@@ -104,7 +104,7 @@ def lockstep(kind: str, tmp: Path, duration=10.0, record=False, fast=False) -> d
     if out.code:
         raise RuntimeError(out.message)
     steps, sim, wall = int(last["steps"]), float(last["sim_time_s"]), float(last["wall_time_s"])
-    return {"rtf": sim / wall, "cycle_us": wall / steps * 1e6, "wall": out.wall,
+    return {"rtf": sim / wall, "cycle_us": wall / steps * 1e6, "wall": out.wall, "steps": steps,
             "plant_done": out.plant_done, "all_done": out.all_done}
 
 
