@@ -179,10 +179,9 @@ def test_log_clock_logs_at_the_tick_sent_before_not_the_one_taken_last():
        st.lists(st.integers(-5, 70), min_size=1, max_size=20))
 def test_log_clock_finds_the_latest_tick_sent_before_among_many(sources, history, queries):
     """The lookup against the plain definition: the tick of the latest /clock (by source time;
-    of equal ones the last noted) not after the message, an older one before those it must
-    remember;
-    a /clock out of order (a second writer) takes its place; the newest ``history`` ticks are
-    always remembered."""
+    of equal ones the last noted) not after the message, and an older one for a message before
+    the newest ``history`` ticks, which are always remembered; a /clock out of order (a second
+    writer) takes its place."""
     lc = LogClock(history=history)
     noted = []                                      # (source, order noted, tick)
     for k, src in enumerate(sources):
