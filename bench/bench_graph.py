@@ -90,17 +90,24 @@ def lockstep_floor(order: str, steps=10000) -> dict:
             p.wait(20)
 
 
-def lockstep(kind: str, tmp: Path, duration=10.0, record=False, fast=False) -> dict:
+def lockstep(kind: str, tmp: Path, duration=10.0, record=False, fast=False,
+             on_stats=None) -> dict:
     """One lockstep run through ``run_graph``; real-time factor and cycle from the plant's last
-    ``~/stats`` (seen by a :class:`RunMonitor`, as ``uw-manipulator run`` sees them)."""
+    ``~/stats`` (seen by a :class:`RunMonitor`, as ``uw-manipulator run`` sees them), each of
+    which is also given to ``on_stats(values)`` if given."""
     from uw_manipulator.nodes.monitor import RunMonitor
 
     files = [str(config_file("paper.yaml"))] + ([str(config_file("fast.yaml"))] if fast else [])
     run_dir = tmp / f"rtf_{kind}_{'bag' if record else 'nobag'}_{'fast' if fast else '1ms'}"
     last = {}
+
+    def seen(values):
+        last.update(values)
+        if on_stats is not None:
+            on_stats(values)
     out = run_graph(kind, files, run_dir, duration=duration, domain_id=DOMAIN,
                     bag=run_dir / "bag" if record else None,
-                    monitor=lambda g: RunMonitor(last.update, DOMAIN))
+                    monitor=lambda g: RunMonitor(seen, DOMAIN))
     if out.code:
         raise RuntimeError(out.message)
     steps, sim, wall = int(last["steps"]), float(last["sim_time_s"]), float(last["wall_time_s"])

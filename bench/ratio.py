@@ -5,12 +5,14 @@ Run: ``python bench/ratio.py [--pairs 8] [--duration 5] [--fast] [--controller f
 
 A single pair says little on a VM whose speed drifts from minute to minute, so each pair runs
 one unrecorded and one recorded graph back to back, the order swapped from pair to pair, and
-the summary gives the median and the mean of the pairs' ratios.  While a graph runs, the CPU
-time of each of its threads is read from ``/proc`` every 0.1 s; the table gives it per node
-(the node's log file names it) and kind of thread (Python's main thread, Fast DDS's
-shared-memory receive thread ``dds.shm``, its event thread ``dds.ev``, ...), averaged over
-the runs, with the recorded graph's surplus per step.  The figures include each process's
-start-up, which is about the same in both arms, so the surplus is the recording's cost.
+the summary gives the median and the mean of the pairs' ratios.  The CPU time of every thread
+of the graph is read from ``/proc`` when the plant reports its progress (``~/stats``, once a
+wall second, and at its last step); the table gives it per step between the first report
+after the first step and the last one (start-up and teardown left out), per node (the node's
+log file names it) and kind of thread (Python's main thread, Fast DDS's shared-memory receive
+thread ``dds.shm``, its event thread ``dds.ev``, ...), averaged over the runs, with the
+recorded graph's surplus.  A run too short for two reports during stepping counts in the
+speed figures only.
 """
 
 from __future__ import annotations
@@ -21,7 +23,6 @@ import os
 import re
 import statistics
 import tempfile
-import threading
 from pathlib import Path
 
 from bench_graph import lockstep
@@ -48,15 +49,11 @@ def descendants(root: int) -> list[int]:
     return out
 
 
-class ThreadCPU(threading.Thread):
-    """Samples the CPU time of every thread below this process until :meth:`stop`."""
+class ThreadCPU:
+    """The CPU time of every thread below this process, read from ``/proc``."""
 
-    def __init__(self, period_s: float = 0.1):
-        super().__init__(daemon=True)
-        self.period_s = period_s
-        self.latest: dict[tuple[int, int], tuple[str, str, float]] = {}
+    def __init__(self):
         self.names: dict[int, str] = {}
-        self._done = threading.Event()
 
     def node_name(self, pid: int) -> str:
         """The node a process runs (its stdout is the node's log file), else ``launcher``;
@@ -71,7 +68,9 @@ class ThreadCPU(threading.Thread):
             self.names[pid] = Path(out).stem
         return self.names[pid]
 
-    def sample(self) -> None:
+    def snapshot(self) -> dict[tuple[str, str], float]:
+        """CPU seconds so far per (node, thread kind)."""
+        totals: dict[tuple[str, str], float] = collections.defaultdict(float)
         for pid in descendants(os.getpid())[1:]:
             try:
                 tids = os.listdir(f"/proc/{pid}/task")
@@ -86,32 +85,27 @@ class ThreadCPU(threading.Thread):
                     continue
                 kind = re.sub(r"\.\d+$", "", stat[stat.index("(") + 1:stat.rindex(")")])
                 fields = stat.rsplit(")", 1)[1].split()
-                self.latest[(pid, int(tid))] = (node, kind,
-                                                (int(fields[11]) + int(fields[12])) * TICK_S)
-
-    def run(self) -> None:
-        while not self._done.wait(self.period_s):
-            self.sample()
-
-    def stop(self) -> dict[tuple[str, str], float]:
-        """End the sampling; CPU seconds per (node, thread kind)."""
-        self._done.set()
-        self.join()
-        totals: dict[tuple[str, str], float] = collections.defaultdict(float)
-        for node, kind, seconds in self.latest.values():
-            totals[(node, kind)] += seconds
+                totals[(node, kind)] += (int(fields[11]) + int(fields[12])) * TICK_S
         return dict(totals)
 
 
 def one_run(controller: str, record: bool, fast: bool, duration: float) -> dict:
-    sampler = ThreadCPU()
-    sampler.start()
-    try:
-        with tempfile.TemporaryDirectory() as d:
-            out = lockstep(controller, Path(d), duration=duration, record=record, fast=fast)
-    finally:
-        out_cpu = sampler.stop()
-    out["cpu"] = out_cpu
+    """One graph; its speed, and its CPU per step per (node, thread kind) while stepping."""
+    cpu = ThreadCPU()
+    marks: list[tuple[int, dict]] = []          # (steps, CPU so far) at each progress report
+
+    def on_stats(values):
+        steps = int(values.get("steps", 0))
+        if steps > 0:
+            marks.append((steps, cpu.snapshot()))
+    with tempfile.TemporaryDirectory() as d:
+        out = lockstep(controller, Path(d), duration=duration, record=record, fast=fast,
+                       on_stats=on_stats)
+    out["per_step"] = None
+    if len(marks) >= 2 and marks[-1][0] > marks[0][0]:
+        (n0, c0), (n1, c1) = marks[0], marks[-1]
+        out["per_step"] = {key: (c1.get(key, 0.0) - c0.get(key, 0.0)) / (n1 - n0)
+                           for key in c1}
     return out
 
 
@@ -142,19 +136,23 @@ def main(argv=None) -> int:
           f"{statistics.mean(ratios):.3f}, ratio of the mean RTFs "
           f"{statistics.mean(rec) / statistics.mean(free):.3f}; {faster} of {len(ratios)} "
           "pairs at 0.9 or more\n")
-    steps = runs[False][0]["steps"]
-    keys = sorted({key for x in (False, True) for r in runs[x] for key in r["cpu"]})
-    print("| node, thread | unrecorded CPU (s) | recorded CPU (s) | surplus per step (µs) |\n"
-          "|---|---|---|---|")
+    usable = {x: [r["per_step"] for r in runs[x] if r["per_step"]] for x in (False, True)}
+    if not (usable[False] and usable[True]):
+        print("(runs too short for CPU figures: two progress reports while stepping needed)")
+        return 0
+    keys = sorted({key for x in (False, True) for r in usable[x] for key in r})
+    print(f"CPU per step while stepping, mean of {len(usable[False])} unrecorded and "
+          f"{len(usable[True])} recorded runs\n")
+    print("| node, thread | unrecorded (µs) | recorded (µs) | surplus (µs) |\n|---|---|---|---|")
     totals = [0.0, 0.0]
     for key in keys:
-        mean = [statistics.mean(r["cpu"].get(key, 0.0) for r in runs[x]) for x in (False, True)]
+        mean = [statistics.mean(r.get(key, 0.0) for r in usable[x]) * 1e6
+                for x in (False, True)]
         totals = [t + m for t, m in zip(totals, mean)]
-        if max(mean) >= 0.05:
-            print(f"| {key[0]}, {key[1]} | {mean[0]:.2f} | {mean[1]:.2f} | "
-                  f"{(mean[1] - mean[0]) / steps * 1e6:+.0f} |")
-    print(f"| all | {totals[0]:.2f} | {totals[1]:.2f} | "
-          f"{(totals[1] - totals[0]) / steps * 1e6:+.0f} |")
+        if max(mean) >= 2:
+            print(f"| {key[0]}, {key[1]} | {mean[0]:.0f} | {mean[1]:.0f} | "
+                  f"{mean[1] - mean[0]:+.0f} |")
+    print(f"| all | {totals[0]:.0f} | {totals[1]:.0f} | {totals[1] - totals[0]:+.0f} |")
     return 0
 
 
