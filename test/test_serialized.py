@@ -239,3 +239,100 @@ def test_encoded_messages_have_the_size_readers_check(read, msg):
     got = store.deserialize_cdr(data, type(msg).__module__.split(".")[0] + "/msg/"
                                 + type(msg).__name__)
     assert got is not None
+
+
+def equal_results(a, b):
+    """Two readers' results equal, floats bit for bit (NaN included)."""
+    if isinstance(a, tuple) and a and isinstance(a[0], float) or a == () or b == ():
+        same(a, b)
+        return
+    assert type(a) is type(b)
+    for x, y in zip(a, b, strict=True):
+        if isinstance(x, tuple) and (not x or isinstance(x[0], float)):
+            same(x, y)
+        elif isinstance(x, tuple) and x and isinstance(x[0], tuple):
+            for p, q in zip(x, y, strict=True):
+                equal_results(p, q)
+        else:
+            assert x == y
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_fixed_layout_reads_its_layout_directly_and_as_the_reader_does(seed):
+    """Messages written by an Encoder of the template (the graph's own) are read at the
+    template's offsets, and the result is the reader's, whatever the numbers."""
+    rng = np.random.default_rng(seed)
+    for read, msg in paper_messages()[:3]:
+        fixed = serialized.FixedLayout(serialize_message(msg), read)
+        enc = serialized.Encoder(serialize_message(msg), read)
+        data = enc.write(*swap_numbers(msg, rng))
+        assert fixed.matches(data)
+        equal_results(fixed(data), read(data))
+        # rclpy's own serialization (other padding bytes, 4 more at the end of a reference)
+        equal_results(fixed(serialize_message(msg)), read(serialize_message(msg)))
+        assert fixed.matches(serialize_message(msg))
+
+
+@settings(max_examples=200, deadline=None)
+@given(stamp=stamps, frame=texts, names=st.lists(texts, max_size=3), pos=floats, vel=floats,
+       n_points=st.integers(0, 2), dims=st.lists(texts, max_size=2))
+def test_a_fixed_layout_reads_any_other_layout_as_the_reader_does(stamp, frame, names, pos,
+                                                                    vel, n_points, dims):
+    """Other strings, lengths or byte order: the reader's result (or its error) all the same."""
+    js = JointState(name=names, position=pos, velocity=vel)
+    js.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
+    js.header.frame_id = frame
+    jt = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(
+        positions=pos, velocities=vel) for _ in range(n_points)])
+    jt.header.frame_id = frame
+    fa = Float64MultiArray(data=pos, layout=MultiArrayLayout(
+        dim=[MultiArrayDimension(label=x, size=1, stride=1) for x in dims]))
+    for (read, template), msg in zip(paper_messages()[:3], (js, jt, fa)):
+        fixed = serialized.FixedLayout(serialize_message(template), read)
+        data = serialize_message(msg)
+        equal_results(fixed(data), read(data))
+        for cut in (len(data) // 2, 3):
+            with pytest.raises(MalformedMessage):
+                read(data[:cut])
+            with pytest.raises(MalformedMessage):
+                fixed(data[:cut])
+
+
+def test_a_fixed_layout_falls_back_on_names_order_and_byte_order():
+    """Same sizes, other bytes: names swapped, a frame id of the same length, big-endian."""
+    read = serialized.joint_state
+    template = JointState(name=["joint1", "joint2"], position=[0.0, 0.0], velocity=[0.0, 0.0],
+                          effort=[0.0, 0.0])
+    fixed = serialized.FixedLayout(serialize_message(template), read)
+    swapped = JointState(name=["joint2", "joint1"], position=[1.0, 2.0], velocity=[3.0, 4.0],
+                         effort=[5.0, 6.0])
+    data = serialize_message(swapped)
+    assert len(data) == len(serialize_message(template)) and not fixed.matches(data)
+    assert fixed(data).names == ("joint2", "joint1") and fixed(data).position == (1.0, 2.0)
+    big = bytearray(serialize_message(template))
+    big[1] = 0                                 # the header says big-endian: a bad length
+    assert not fixed.matches(bytes(big))
+    for reader in (read, fixed):
+        with pytest.raises(MalformedMessage, match="ends inside a field"):
+            reader(bytes(big))
+
+
+def test_the_graphs_own_messages_take_the_fast_path():
+    """What the plant, trajectory and controller send (their Encoders' bytes) is what the
+    controller's and plant's fixed readers read directly."""
+    from rclpy.serialization import deserialize_message
+
+    from uw_manipulator.nodes._common import (command_message, encoder, fixed_reader,
+                                              reference_message, state_message)
+
+    rng = np.random.default_rng(3)
+    for make, read in ((state_message, serialized.joint_state),
+                       (reference_message, serialized.joint_trajectory),
+                       (command_message, serialized.float64_multiarray)):
+        msg = make()
+        data = encoder(make()).write(*swap_numbers(msg, rng))
+        fixed = fixed_reader(make())
+        assert fixed.matches(data), make.__name__
+        equal_results(fixed(data), read(data))
+        assert deserialize_message(data, type(msg)) == msg

@@ -260,3 +260,75 @@ class Encoder:
             else:
                 packer.pack_into(buf, offset, *value)
         return bytes(buf)
+
+
+def _with_numbers(like, values: list):
+    """``like`` (a reader's result) with its number fields replaced by ``values`` (in
+    :func:`numbers`' order)."""
+    if isinstance(like, JointStateData):
+        return JointStateData(values[0], like.frame_id, like.names, values[1], values[2],
+                              values[3])
+    if isinstance(like, JointTrajectoryData):
+        points = tuple([TrajectoryPointData(*values[i:i + 5])
+                        for i in range(1, 1 + 5 * len(like.points), 5)])
+        return JointTrajectoryData(values[0], like.frame_id, like.joint_names, points)
+    return values[0]
+
+
+class FixedLayout:
+    """One of this module's readers (:func:`joint_state`, :func:`joint_trajectory`,
+    :func:`float64_multiarray`), fast for messages laid out as a template.
+
+    The nodes of a graph send every state, reference and command with the same strings and
+    sequence lengths (:class:`Encoder`).  Such a message differs from the template only in its
+    numbers and its alignment padding; once every other byte is found equal, the numbers are
+    read at the template's offsets (2-3 µs, against 10-13 µs for walking a state's or a
+    reference's strings).  Any other message goes to the reader itself, so the result is
+    always the reader's, errors included.
+
+    Parameters
+    ----------
+    template : bytes
+        One message, serialized; ``read`` must read it.
+    read : callable
+        The reader of its type.
+    """
+
+    def __init__(self, template: bytes, read):
+        c = _Marking(template)
+        self._like = _WALKS[read](c)
+        self._read = read
+        self._size = c.pos
+        # The bytes to compare: all up to the last field but the numbers and the padding.
+        skip = sorted([(off, off + p.size) for off, p, _ in c.numbers] + c.gaps)
+        spans, pos = [], 0
+        for a, b in skip:
+            if a > pos:
+                spans.append((pos, a, template[pos:a]))
+            pos = max(pos, b)
+        if pos < c.pos:
+            spans.append((pos, c.pos, template[pos:c.pos]))
+        self._spans = tuple(spans)
+        self._fields = tuple((off, p.unpack_from, is_time) for off, p, is_time in c.numbers)
+
+    def matches(self, data: bytes) -> bool:
+        """Whether ``data`` is laid out as the template (its numbers are read directly)."""
+        if len(data) < self._size:
+            return False
+        for a, b, want in self._spans:
+            if data[a:b] != want:
+                return False
+        return True
+
+    def __call__(self, data: bytes):
+        """``read(data)``."""
+        if not self.matches(data):
+            return self._read(data)
+        values = []
+        for off, unpack, is_time in self._fields:
+            if is_time:
+                sec, nsec = unpack(data, off)
+                values.append(sec * 1_000_000_000 + nsec)
+            else:
+                values.append(unpack(data, off))
+        return _with_numbers(self._like, values)

@@ -25,7 +25,7 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray
-from trajectory_msgs.msg import JointTrajectory
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import names, serialized
 from uw_manipulator import schema as config
@@ -111,15 +111,44 @@ def publisher_node(info) -> str:
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
+#: The reader (:mod:`uw_manipulator.serialized`) of each type the nodes send or take as bytes.
+_READERS = {JointState: serialized.joint_state, JointTrajectory: serialized.joint_trajectory,
+            Float64MultiArray: serialized.float64_multiarray, ClockMsg: serialized.stamp_ns}
+
+
 def encoder(template) -> "serialized.Encoder":
     """A :class:`~uw_manipulator.serialized.Encoder` for messages laid out as ``template`` (a
     JointState, JointTrajectory, Float64MultiArray or Clock): a node on the lockstep critical
     path sends bytes with its numbers rewritten, which costs a fraction of rclpy's conversion
     of a message object."""
-    read = {JointState: serialized.joint_state, JointTrajectory: serialized.joint_trajectory,
-            Float64MultiArray: serialized.float64_multiarray,
-            ClockMsg: serialized.stamp_ns}[type(template)]
-    return serialized.Encoder(serialize_message(template), read)
+    return serialized.Encoder(serialize_message(template), _READERS[type(template)])
+
+
+def fixed_reader(template) -> "serialized.FixedLayout":
+    """The reader of ``template``'s type (a JointState, JointTrajectory or Float64MultiArray),
+    fast for messages laid out as ``template`` (:class:`~uw_manipulator.serialized.
+    FixedLayout`): what the graph's own nodes send."""
+    return serialized.FixedLayout(serialize_message(template), _READERS[type(template)])
+
+
+def state_message() -> JointState:
+    """The layout of the plant's states (:data:`JOINT_NAMES`; position rad, velocity rad/s,
+    effort N·m), all zero."""
+    zeros = [0.0] * len(JOINT_NAMES)
+    return JointState(name=list(JOINT_NAMES), position=zeros, velocity=zeros, effort=zeros)
+
+
+def reference_message() -> JointTrajectory:
+    """The layout of the trajectory's references: one point of θd (rad), θ̇d (rad/s), θ̈d
+    (rad/s²) for :data:`JOINT_NAMES`, all zero."""
+    zeros = [0.0] * len(JOINT_NAMES)
+    return JointTrajectory(joint_names=list(JOINT_NAMES), points=[JointTrajectoryPoint(
+        positions=zeros, velocities=zeros, accelerations=zeros)])
+
+
+def command_message() -> Float64MultiArray:
+    """The layout of a controller's command: one torque per joint (N·m), all zero."""
+    return Float64MultiArray(data=[0.0] * len(JOINT_NAMES))
 
 
 def name_unknown(node: str) -> bool:

@@ -16,11 +16,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from uw_manipulator import config, names, serialized
+from uw_manipulator import config, names
 from uw_manipulator.controllers import INTERNAL_NAMES
 from uw_manipulator.nodes._common import (CMD_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
                                           STATE_TOPIC, HeldUntilMatched, NodeFinished,
-                                          SchemaNode, StartupError, encoder, run_node)
+                                          SchemaNode, StartupError, command_message, encoder,
+                                          fixed_reader, reference_message, run_node,
+                                          state_message)
 from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.simtime import ns_to_s
 
@@ -88,7 +90,11 @@ class ControllerNode(SchemaNode):
                                 stride=2 * len(INTERNAL_NAMES)),
             MultiArrayDimension(label="joint", size=2, stride=2)]
         self.internals_bytes = encoder(internals)
-        self.cmd_bytes = encoder(Float64MultiArray(data=[0.0] * len(JOINT_NAMES)))
+        self.cmd_bytes = encoder(command_message())
+        # States and references read fast when laid out as the plant and the trajectory
+        # send them.
+        self._read_state = fixed_reader(state_message())
+        self._read_reference = fixed_reader(reference_message())
         self.get_logger().info(f"{kind} controller, dt={self.values['dt']:g} s, gains "
                                f"{self.controller.gains()}")
 
@@ -101,7 +107,7 @@ class ControllerNode(SchemaNode):
 
     def on_state(self, data: bytes):
         try:
-            msg = serialized.joint_state(data)
+            msg = self._read_state(data)
         except MalformedMessage as exc:
             return self.reject("joint state", str(exc))
         names = msg.names
@@ -140,7 +146,7 @@ class ControllerNode(SchemaNode):
 
     def on_reference(self, data: bytes):
         try:
-            msg = serialized.joint_trajectory(data)
+            msg = self._read_reference(data)
         except MalformedMessage as exc:
             return self.reject("reference", str(exc))
         if msg.joint_names != JOINT_NAMES or len(msg.points) != 1:

@@ -20,16 +20,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
-from uw_manipulator import config, names, serialized
+from uw_manipulator import config, names
 from uw_manipulator.bag.logtime import cdr_stamp_ns
 from uw_manipulator.serialized import MalformedMessage
-from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, JOINT_NAMES,
-                                          LATCHED_QOS, NAME_DISCOVERY_S, REF_TOPIC,
-                                          SOLE_SOURCE_GRACE_S,
-                                          STATE_TOPIC, NodeFinished, encoder,
-                                          SchemaNode, StartupError, name_unknown,
-                                          publisher_node,
-                                          run_node)
+from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, LATCHED_QOS,
+                                          NAME_DISCOVERY_S, REF_TOPIC, SOLE_SOURCE_GRACE_S,
+                                          STATE_TOPIC, NodeFinished, SchemaNode, StartupError,
+                                          command_message, encoder, fixed_reader, name_unknown,
+                                          publisher_node, run_node, state_message)
 from uw_manipulator.simtime import set_stamp, steps_for
 from uw_manipulator.simulator import PlantStepper
 
@@ -158,10 +156,10 @@ class PlantNode(SchemaNode):
         self.next_report = 0.0
         self.take_over_sim_clock()      # the plant makes /clock: no need to read it back
         # Sent as bytes, a template's numbers rewritten at every step (_common.encoder).
-        zeros = [0.0] * len(JOINT_NAMES)
         self._clock_bytes = encoder(Clock())
-        self._state_bytes = encoder(JointState(name=list(JOINT_NAMES), position=zeros,
-                                               velocity=zeros, effort=zeros))
+        self._state_bytes = encoder(state_message())
+        # Commands read fast when laid out as a controller of ours sends them.
+        self._read_command = fixed_reader(command_message())
         breakdown = breakdown_msg(BREAKDOWN_ROWS)
         breakdown.data = [0.0] * (2 * len(BREAKDOWN_ROWS))
         self._breakdown_bytes = encoder(breakdown)
@@ -498,7 +496,7 @@ class PlantNode(SchemaNode):
         limit = self.values["max_command"]
         reason = None
         try:
-            data = serialized.float64_multiarray(raw)
+            data = self._read_command(raw)
         except MalformedMessage as exc:
             data, reason = (), str(exc)
         if reason is None:

@@ -12,12 +12,12 @@ from __future__ import annotations
 from collections import deque
 
 from rosgraph_msgs.msg import Clock
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from uw_manipulator import config, serialized
-from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, JOINT_NAMES, REF_TOPIC,
+from uw_manipulator.nodes._common import (CLOCK_TOPIC, DATA_QOS, REF_TOPIC,
                                           HeldUntilMatched, NodeFinished, SchemaNode,
-                                          StartupError, encoder, run_node)
+                                          StartupError, encoder, reference_message, run_node)
 from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.simtime import ns_to_s, period_ns
 
@@ -52,10 +52,7 @@ class TrajectoryNode(SchemaNode):
         self.last_tick = -1
         self.n_published = 0
         # Sent as bytes, a template's numbers rewritten for every stamp (_common.encoder).
-        zeros = [0.0] * len(JOINT_NAMES)
-        self.ref_bytes = encoder(JointTrajectory(
-            joint_names=list(JOINT_NAMES), points=[JointTrajectoryPoint(
-                positions=zeros, velocities=zeros, accelerations=zeros)]))
+        self.ref_bytes = encoder(reference_message())
         self.get_logger().info(f"trajectory {self.values['preset']} on {self.pub.topic_name}, "
                                f"lookahead {self.lookahead} step(s) of {self.values['dt']:g} s")
 
