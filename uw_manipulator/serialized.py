@@ -5,7 +5,8 @@ delivers into a Python message object (20-50 µs a message here, several times t
 whose CPU has just woken up).  The nodes therefore take the messages of the critical path
 serialized (``raw=True``) and read the few numbers they need here: a state, a reference, a
 command, a tick; and they send theirs as bytes made by :class:`Encoder`, which rewrites the
-numbers of a message serialized once.  (:mod:`uw_manipulator.bag.cdr` reads whole topics of a
+numbers of a message serialized once.  :class:`FixedLayout` reads the messages laid out as
+such a template at its offsets.  (:mod:`uw_manipulator.bag.cdr` reads whole topics of a
 bag at once; this module one message.)
 
 Encoding: plain CDR (XCDR1) as ROS 2 writes it: a 4-byte encapsulation header (``00 00``
