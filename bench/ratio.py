@@ -30,14 +30,20 @@ from bench_graph import lockstep
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 
 
+def read_stat(path: str) -> tuple[str, list[str]]:
+    """A ``/proc/.../stat`` file: the command name and the fields after it (state first)."""
+    with open(path) as fh:
+        stat = fh.read()
+    return stat[stat.index("(") + 1:stat.rindex(")")], stat.rsplit(")", 1)[1].split()
+
+
 def descendants(root: int) -> list[int]:
     """``root`` and every process below it."""
     children = collections.defaultdict(list)
     for entry in os.listdir("/proc"):
         if entry.isdigit():
             try:
-                with open(f"/proc/{entry}/stat") as fh:
-                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+                ppid = int(read_stat(f"/proc/{entry}/stat")[1][1])
             except (OSError, IndexError, ValueError):
                 continue
             children[ppid].append(int(entry))
@@ -79,12 +85,10 @@ class ThreadCPU:
             node = self.node_name(pid)
             for tid in tids:
                 try:
-                    with open(f"/proc/{pid}/task/{tid}/stat") as fh:
-                        stat = fh.read()
+                    comm, fields = read_stat(f"/proc/{pid}/task/{tid}/stat")
                 except OSError:
                     continue
-                kind = re.sub(r"\.\d+$", "", stat[stat.index("(") + 1:stat.rindex(")")])
-                fields = stat.rsplit(")", 1)[1].split()
+                kind = re.sub(r"\.\d+$", "", comm)
                 totals[(node, kind)] += (int(fields[11]) + int(fields[12])) * TICK_S
         return dict(totals)
 
@@ -131,10 +135,10 @@ def main(argv=None) -> int:
         print(f"| {k + 1} | {got[False]['rtf']:.3f} | {got[True]['rtf']:.3f} | "
               f"{ratios[-1]:.3f} |", flush=True)
     free, rec = ([r["rtf"] for r in runs[x]] for x in (False, True))
-    faster = sum(r >= 0.9 for r in ratios)
+    at_target = sum(r >= 0.9 for r in ratios)
     print(f"\nrecorded / unrecorded: median {statistics.median(ratios):.3f}, mean "
           f"{statistics.mean(ratios):.3f}, ratio of the mean RTFs "
-          f"{statistics.mean(rec) / statistics.mean(free):.3f}; {faster} of {len(ratios)} "
+          f"{statistics.mean(rec) / statistics.mean(free):.3f}; {at_target} of {len(ratios)} "
           "pairs at 0.9 or more\n")
     usable = {x: [r["per_step"] for r in runs[x] if r["per_step"]] for x in (False, True)}
     if not (usable[False] and usable[True]):
