@@ -4,7 +4,9 @@
 Run: ``python bench/bench_messages.py`` (a few seconds; prints a Markdown table).  Per message
 of the paper graph's layout, best of 5 over 20,000 messages in one warm process: reading,
 ``deserialize_message`` (what a typed subscription hands a callback: the bytes turned into a
-Python message object) against the serialized reader the nodes use; writing, filling a message
+Python message object) against the serialized reader field by field and
+:class:`~uw_manipulator.serialized.FixedLayout`, what the nodes use (the tick's stamp has no
+fields to walk: its reader twice); writing, filling a message
 object and ``serialize_message`` (what publishing a message object costs before DDS) against
 :class:`~uw_manipulator.serialized.Encoder`. In a graph every message comes just after a
 wake-up, which makes all of them several times slower here; the difference stays.
@@ -49,15 +51,18 @@ def main():
         ("rosgraph_msgs/Clock (the tick)", Clock(), serialized.stamp_ns),
     ]
     print("| message | bytes | read: rclpy message object | read: serialized | "
-          "write: rclpy message object | write: serialized.Encoder |")
-    print("|---|---|---|---|---|---|")
-    total = [0.0] * 4
+          "read: serialized.FixedLayout | write: rclpy message object | "
+          "write: serialized.Encoder |")
+    print("|---|---|---|---|---|---|---|")
+    total = [0.0] * 5
     for label, msg, read in cases:
         data = serialize_message(msg)
         enc = serialized.Encoder(data, read)
         values = serialized.numbers(read(data))
+        fixed = read if read is serialized.stamp_ns else serialized.FixedLayout(data, read)
         t = (per_call(lambda d, t=type(msg): deserialize_message(d, t), data),
              per_call(read, data),
+             per_call(fixed, data),
              per_call(lambda m: serialize_message(refill(m)), msg),
              per_call(lambda v: enc.write(*v), values))
         total = [a + b for a, b in zip(total, t)]

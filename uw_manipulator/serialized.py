@@ -283,9 +283,9 @@ class FixedLayout:
     The nodes of a graph send every state, reference and command with the same strings and
     sequence lengths (:class:`Encoder`).  Such a message differs from the template only in its
     numbers and its alignment padding; once every other byte is found equal, the numbers are
-    read at the template's offsets (3-5 µs, against 10-13 µs for walking a state's or a
-    reference's strings).  Any other message goes to the reader itself, so the result is
-    always the reader's, errors included.
+    read at the template's offsets (about 3 µs, against 8-10 µs for walking a state's or a
+    reference's strings: ``bench/bench_messages.py``).  Any other message goes to the reader
+    itself, so the result is always the reader's, errors included.
 
     Parameters
     ----------
