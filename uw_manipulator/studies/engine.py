@@ -49,7 +49,12 @@ class Cluster:
         try:
             self.cluster = LocalCluster(n_workers=self.workers or os.cpu_count() or 1,
                                         threads_per_worker=1, processes=self.processes,
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+                                        dashboard_address=None, silence_logs=logging.ERROR,
+                                        # No dashboard, but the scheduler still serves its
+                                        # health routes over HTTP: on a free port, so that a
+                                        # second study beside this one (a sweep and a tune)
+                                        # neither warns nor takes 8787 from a user's cluster.
+                                        scheduler_kwargs={"dashboard_address": ":0"})
             self.client = Client(self.cluster)
         finally:
             signal.signal(signal.SIGINT, previous)
