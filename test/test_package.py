@@ -126,3 +126,25 @@ def test_setup_install_writes_its_interpreter_into_the_launchers(tmp_path):
     with zipfile.ZipFile(wheel) as z:
         name = next(n for n in z.namelist() if n.endswith("data/lib/uw_manipulator/plant"))
         assert z.read(name).decode().startswith("#!/bin/sh\n")
+
+
+def test_setup_warms_the_kernels_of_the_installed_package():
+    """setup.sh's warm-up, run as setup.sh runs it (from the checkout), compiles the kernels of
+    the installed package, which the commands and nodes import: numba caches kernels per
+    source directory, and a plain ``python -m`` from the checkout had warmed the checkout's
+    copy, so the first run and the first tests compiled everything again (~20 s)."""
+    import importlib.metadata
+    import shlex
+    import subprocess
+
+    lines = [line for line in (REPO / "setup.sh").read_text().splitlines()
+             if "uw_manipulator.warmup" in line and not line.lstrip().startswith("#")]
+    assert len(lines) == 1, lines
+    cmd = shlex.split(lines[0])
+    assert cmd[0] == ".venv/bin/python", cmd
+    cmd[0] = sys.executable              # the venv the tests run in
+    installed = importlib.metadata.distribution("uw_manipulator").locate_file("uw_manipulator")
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"kernels of {Path(installed).resolve()} compiled into" in r.stdout, \
+        (r.stdout, str(installed))

@@ -2,7 +2,9 @@
 
 On a fresh install the kernels are compiled the first time something calls them, about 20 s of
 CPU in all (the compiled closed loop of ``simulate`` and the studies is most of it), which the
-first ``simulate``, ``run`` or test would otherwise pay.  ``setup.sh`` runs this once; running
+first ``simulate``, ``run`` or test would otherwise pay.  ``setup.sh`` runs this once, as
+``python -P -m uw_manipulator.warmup``: from a source checkout a plain ``-m`` would import the
+checkout and fill the cache for it, not for the installed package the commands import.  Running
 it again only loads the cache (a second or so).  Imports no rclpy.
 """
 
@@ -27,11 +29,18 @@ def warm_all() -> None:
 
 
 def main(argv=None) -> int:
-    t0 = time.perf_counter()
-    warm_all()
+    import os
+
+    import uw_manipulator
     from uw_manipulator._numba_cache import cache_dir
 
-    print(f"kernels compiled into {cache_dir()} in {time.perf_counter() - t0:.1f} s")
+    t0 = time.perf_counter()
+    warm_all()
+    # Numba keys the cache by the source's directory: say which copy of the package this was
+    # (run from a source checkout, ``python -m`` imports the checkout, not the install).
+    package = os.path.dirname(os.path.abspath(uw_manipulator.__file__))
+    print(f"kernels of {package} compiled into {cache_dir()} in "
+          f"{time.perf_counter() - t0:.1f} s")
     return 0
 
 
