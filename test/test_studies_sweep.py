@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uw_manipulator import cli
+from uw_manipulator import cli, schema
 from uw_manipulator.metrics import summarize
+from uw_manipulator.names import CONTROLLERS, PLANT
 from uw_manipulator.simulator import SimResult
 from uw_manipulator.studies import engine, report, spec as S, sweep, table
 
@@ -111,6 +112,12 @@ def test_worst_run_params_file_reproduces_its_row(swept, reported, tmp_path):
         assert cli.main(["simulate", "--controller", row["controller"], "--params", str(path),
                          "--out", str(csv)]) == 0
         m = summarize(SimResult.load(csv))
+        # Its sections apply in a pushed namespace too (`run --namespace /arm1`).
+        files = schema.load_yaml([path])
+        for node in (PLANT, CONTROLLERS[row["controller"]]):
+            assert schema.node_params(files, node, namespace="/arm1") == \
+                schema.node_params(files, node), node
+            assert any(key == f"/**/{node}" for key, _ in files), files.keys()
         for name in ("rms_error_settled", "max_error", "chatter_rms", "control_energy"):
             for j in (1, 2):
                 assert np.float64(m[name][j - 1]).tobytes() == \

@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from uw_manipulator import cli
+from uw_manipulator import cli, schema
 from uw_manipulator.metrics import summarize
 from uw_manipulator.simulator import SimResult
 from uw_manipulator.studies import spec as S, tune
@@ -37,8 +37,12 @@ def test_tune_beats_a_bad_start_and_best_yaml_runs(dask_client, tmp_path):
     # trial 0 is the start (the base files' gains); TPE finds a far better point in 5 more
     assert res["default_cost"] > 2 * res["best_cost"]
     best = yaml.safe_load((out / "best.yaml").read_text())
-    eps = best["fsmc_controller"]["ros__parameters"]["epsilon"]
+    eps = best["/**/fsmc_controller"]["ros__parameters"]["epsilon"]
     assert all(10.0 <= e <= 3000.0 for e in eps) and eps != [20.0, 15.0]
+    # It applies to the controller in a pushed namespace too (`run --namespace /arm1`).
+    files = schema.load_yaml([out / "best.yaml"])
+    for ns in ("/", "/arm1"):
+        assert schema.node_params(files, "fsmc_controller", namespace=ns)["epsilon"] == eps, ns
     assert (out / "report" / "history.png").exists() and (out / "trials.csv").exists()
     runs = {}
     for name, extra in (("default", []), ("tuned", ["--params", str(out / "best.yaml")])):

@@ -12,6 +12,7 @@ import math
 import time
 from dataclasses import dataclass
 
+from uw_manipulator.graphspec import section_key
 from uw_manipulator.names import CONTROLLERS, PLANT, TRAJECTORY
 from uw_manipulator.studies.spec import METRICS
 
@@ -104,5 +105,5 @@ def params_document(values: dict, duration: float) -> dict:
             for p in parts[:-1]:
                 d = d.setdefault(p, {})
             d[parts[-1]] = v
-        doc[node] = {"ros__parameters": body}
+        doc[section_key(node)] = {"ros__parameters": body}    # in any namespace
     return doc

@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from uw_manipulator import graphspec
 from uw_manipulator.names import CONTROLLERS, PLANT, TRAJECTORY
 from uw_manipulator.studies import engine, runner, sampling
 from uw_manipulator.studies.report import html_page, pyplot
@@ -156,13 +156,14 @@ def run_tune(spec: Spec, out: Path, client, trials: int | None = None,
 
 
 def best_overlay(spec: Spec, params: dict) -> dict:
-    """``best.yaml``: the tuned controller's searched parameters as a ROS params overlay."""
+    """The tuned controller's searched parameters, ``{node: {name: value}}`` (``best.yaml``
+    holds them keyed ``/**/<node>``, :func:`~uw_manipulator.graphspec.overlay_yaml`)."""
     node = CONTROLLERS[spec.controllers[0]]
     body = {}
     for s in spec.search:
         vals = [float(params[n]) for n in s.names()]
         body[s.param.name] = vals[0] if s.param.kind == "double" else vals
-    return {node: {"ros__parameters": body}}
+    return {node: body}
 
 
 def write_outputs(spec: Spec, out: Path, study) -> dict:
@@ -178,7 +179,7 @@ def write_outputs(spec: Spec, out: Path, study) -> dict:
         f"# uw-manipulator tune {spec.path.name}: trial {best.number} of {len(complete)}, "
         f"cost {best.value:.6g} (default gains {default.value:.6g}).\n"
         "# Use after the base files: --params paper.yaml --params best.yaml\n"
-        + yaml.safe_dump(overlay, sort_keys=False))
+        + graphspec.overlay_yaml(overlay))       # applies in a pushed namespace too
     names = [n for s in spec.search for n in s.names()]
     lines = ["number,state,cost," + ",".join(names)]
     for t in study.trials:
@@ -211,7 +212,7 @@ def tune_report(spec: Spec, out: Path, complete, best, default) -> Path:
 
     kind = spec.controllers[0]
     node = CONTROLLERS[kind]
-    tuned = best_overlay(spec, best.params)[node]["ros__parameters"]
+    tuned = best_overlay(spec, best.params)[node]
     runs = {}
     for label, over in (("default", {}), ("tuned", {node: tuned})):
         values = runner.node_values(spec.files, over, kind)
@@ -253,7 +254,7 @@ def tune_report(spec: Spec, out: Path, complete, best, default) -> Path:
              "| | cost | " + " | ".join(s.param.name for s in spec.search) + " |",
              "|---|---|" + "---|" * len(spec.search)]
     for label, t in (("default", default), ("tuned", best)):
-        vals = best_overlay(spec, t.params)[node]["ros__parameters"]
+        vals = best_overlay(spec, t.params)[node]
         lines.append(f"| {label} (trial {t.number}) | {t.value:.4g} | "
                      + " | ".join(str(np.round(vals[s.param.name], 4).tolist())
                                   for s in spec.search) + " |")
