@@ -55,3 +55,57 @@ def test_node_help_lists_every_parameter_with_default_and_range():
         assert f"  {p.name} " in text
     assert "default 0.001; allowed (0, 1] (s)" in text
     assert "runtime" in text          # max_command may change while the node runs
+
+
+#: Plain scalars whose YAML 1.1 reading (PyYAML's) and rcl's differ, and some that agree.
+SCALARS = ["1e3", "1.5e3", "1E-3", "+2e2", "-.5e-2", ".5", "1.", "5", "-0", "012", "08",
+           "0x10", "0X1f", "0x1p3", "1_000", "0b11", "0o17", "1:30", "2026-12-21", "1e",
+           "1e400", "99999999999999999999", ".inf", "-.Inf", "inf", "NaN", "y", "N", "yes",
+           "Off", "TRUE", "tRUE", "yEs", "abc", "'1e3'"]
+
+
+def test_parameter_files_are_typed_as_rcl_types_them(tmp_path):
+    """``simulate``/``sweep``/``tune`` read a parameter file as the nodes do: every scalar of
+    :data:`SCALARS` gets rcl's type and value (rcl parses the same file through rclpy here).
+    With PyYAML's YAML 1.1 typing, ``rho: 1e3`` was the string '1e3', which the command line
+    refused while a node took 1000.0."""
+    import math
+
+    import rclpy
+    from rclpy.node import Node
+
+    path = tmp_path / "scalars.yaml"
+    path.write_text("probe:\n  ros__parameters:\n"
+                    + "".join(f"    p{i}: {text}\n" for i, text in enumerate(SCALARS))
+                    + "    n: 3\n    'on': [1e3, 2.5]\n")
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "--params-file", str(path)], context=context)
+    try:
+        node = Node("probe", context=context, allow_undeclared_parameters=True,
+                    automatically_declare_parameters_from_overrides=True)
+        names = [f"p{i}" for i in range(len(SCALARS))] + ["n", "on"]
+        rcl = {name: node.get_parameter(name).value for name in names}
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    ours = schema.load_yaml([path]).get("probe")
+    assert sorted(ours) == sorted(rcl)
+    for name, value in rcl.items():
+        mine = ours[name]
+        assert type(mine) is type(value) or (isinstance(value, list) and mine == value), \
+            (name, SCALARS[int(name[1:])] if name[1:].isdigit() else name, mine, value)
+        if isinstance(value, float) and math.isnan(value):
+            assert math.isnan(mine), name
+        else:
+            assert mine == value, (name, mine, value)
+
+
+def test_a_number_in_exponent_form_is_a_number_and_a_quoted_one_names_the_type(tmp_path):
+    path = tmp_path / "rho.yaml"
+    path.write_text("plant:\n  ros__parameters:\n    rho: 1e3\n    m1: 2.5E0\n")
+    values = schema.node_params(schema.load_yaml([path]), "plant")
+    assert values["rho"] == 1000.0 and values["m1"] == 2.5
+    path.write_text("plant:\n  ros__parameters:\n    rho: '1e3'\n")
+    with pytest.raises(schema.ParameterError,
+                       match=r"parameter 'rho' = '1e3' is not allowed: expected a double, \[0, "):
+        schema.node_params(schema.load_yaml([path]), "plant")

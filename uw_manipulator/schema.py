@@ -25,6 +25,88 @@ class ParameterError(ValueError):
     """A parameter value outside what is allowed; the message names parameter, value, range."""
 
 
+_RCL_TRUE = frozenset("y Y yes Yes YES true True TRUE on On ON".split())
+_RCL_FALSE = frozenset("n N no No NO false False FALSE off Off OFF".split())
+_RCL_INT = re.compile(r"[-+]?(?:0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)\Z")
+_RCL_FLOAT = re.compile(r"[-+]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:e[-+]?[0-9]+)?"
+                        r"|\.?inf(?:inity)?|\.?nan"
+                        r"|0x(?:[0-9a-f]+\.?[0-9a-f]*|\.[0-9a-f]+)(?:p[-+]?[0-9]+)?)\Z",
+                        re.IGNORECASE)
+
+
+def _rcl_int(text: str) -> int | None:
+    """``text`` as ``strtol(text, &end, 0)`` reads all of it (a 64-bit ``long``), else None."""
+    if not _RCL_INT.match(text):
+        return None
+    digits = text.lstrip("+-")
+    base = 16 if digits[:2] in ("0x", "0X") else 8 if len(digits) > 1 and digits[0] == "0" else 10
+    value = int(digits[2:] if base == 16 else digits, base) * (-1 if text[0] == "-" else 1)
+    return value if -2**63 <= value < 2**63 else None      # ERANGE: rcl tries a double
+
+
+def _rcl_float(text: str) -> float | None:
+    """``text`` as ``strtod`` reads all of it without a range error, else None."""
+    if not _RCL_FLOAT.match(text):
+        return None
+    body = text.lstrip("+-").lower()
+    if body.startswith(".") and body[1:] in ("inf", "nan"):     # YAML's spellings, as rcl
+        return float(text.replace(".", "", 1))
+    if body.startswith("0x"):
+        value, mantissa = float.fromhex(text), body[2:].split("p")[0]
+    else:
+        value, mantissa = float(text), body.split("e")[0]
+    if body[:3] not in ("inf", "nan") and (math.isinf(value)
+                                           or (value == 0.0 and mantissa.strip("0.") != "")):
+        return None                      # overflow or underflow: a string to rcl
+    return value
+
+
+class RosYamlLoader(yaml.SafeLoader):
+    """YAML whose plain scalars are typed as rcl's parameter-file parser types them, so that
+    ``simulate``, ``sweep`` and ``tune`` read a file as the nodes do.
+
+    PyYAML follows YAML 1.1, whose floats need a dot and a signed exponent: ``1e3`` and
+    ``1.5e3`` were strings here (and refused) while a node read them as 1000.0 and 1500.0.
+    rcl (probed through rclpy) takes ``y``/``yes``/``true``/``on`` in three spellings and their
+    opposites as booleans; then a scalar that ``strtol`` (base 0: decimal, ``0x`` hex,
+    leading-``0`` octal) reads whole as an integer; then one ``strtod`` reads whole (``1e3``,
+    ``08``, ``inf``, ``0x1p3``) as a double; anything else (``1_000``, ``0b11``, ``1:30``,
+    ``2026-12-21``, ``1e400``) as a string.  Nulls, quoted scalars and merge keys are YAML's;
+    mapping keys are their text (``n:`` and ``on:`` name parameters, as in rcl).
+    """
+
+    def construct_mapping(self, node, deep=False):
+        for key, _ in node.value:
+            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                key.tag = "tag:yaml.org,2002:str"
+        return super().construct_mapping(node, deep)
+
+    def resolve(self, kind, value, implicit):
+        if kind is yaml.ScalarNode and implicit[0] and value not in ("", "~", "<<") \
+                and value.lower() != "null":
+            if value in _RCL_TRUE or value in _RCL_FALSE:
+                return "tag:yaml.org,2002:bool"
+            if _rcl_int(value) is not None:
+                return "tag:yaml.org,2002:int"
+            if _rcl_float(value) is not None:
+                return "tag:yaml.org,2002:float"
+            return "tag:yaml.org,2002:str"
+        return super().resolve(kind, value, implicit)
+
+
+RosYamlLoader.add_constructor("tag:yaml.org,2002:bool",
+                              lambda loader, node: loader.construct_scalar(node) in _RCL_TRUE)
+RosYamlLoader.add_constructor("tag:yaml.org,2002:int",
+                              lambda loader, node: _rcl_int(loader.construct_scalar(node)))
+RosYamlLoader.add_constructor("tag:yaml.org,2002:float",
+                              lambda loader, node: _rcl_float(loader.construct_scalar(node)))
+
+
+def load_ros_yaml(stream):
+    """``yaml.safe_load`` with scalars typed as in a ROS parameter file (:class:`RosYamlLoader`)."""
+    return yaml.load(stream, Loader=RosYamlLoader)   # noqa: S506 - a SafeLoader subclass
+
+
 @dataclass(frozen=True)
 class Param:
     """One declared parameter.
@@ -80,36 +162,42 @@ class Param:
 
     def check(self, value):
         """Return the value normalised to the declared type, or raise :class:`ParameterError`."""
-        def fail():
-            raise ParameterError(f"parameter '{self.name}' = {value!r} is not allowed: "
-                                 f"expected {self.allowed()}")
         kind = self.kind
+
+        def fail(wrong_type: bool = False):
+            allowed = self.allowed()
+            if wrong_type and not allowed.startswith(f"a {kind}"):
+                allowed = f"a {kind}, {allowed}"     # '1e3' in quotes is in range, not a double
+            raise ParameterError(f"parameter '{self.name}' = {value!r} is not allowed: "
+                                 f"expected {allowed}")
         if kind == "bool":
             if not isinstance(value, bool):
-                fail()
+                fail(True)
             return value
         if kind == "string":
-            if not isinstance(value, str) or (self.choices and value not in self.choices):
+            if not isinstance(value, str):
+                fail(True)
+            if self.choices and value not in self.choices:
                 fail()
             return value
         if kind == "string_array":
             if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-                fail()
+                fail(True)
             self._check_len(value, fail)
             if self.choices and any(v not in self.choices for v in value):
                 fail()
             return list(value)
         if kind in ("int", "double"):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                fail()
+                fail(True)
             if kind == "int" and not float(value).is_integer():
-                fail()
+                fail(True)
             self._check_num(value, fail)
             return int(value) if kind == "int" else float(value)
         if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or
                                                        not isinstance(v, (int, float))
                                                        for v in value):
-            fail()
+            fail(True)
         self._check_len(value, fail)
         for v in value:
             self._check_num(v, fail)
@@ -432,7 +520,7 @@ def load_yaml(paths) -> ParamFiles:
     sections = ParamFiles()
     for path in paths:
         with open(path) as fh:
-            doc = yaml.safe_load(fh) or {}
+            doc = load_ros_yaml(fh) or {}
         if not isinstance(doc, dict):
             raise ParameterError(f"{path}: not a ROS parameter file (top level is not a map)")
         for key, body in doc.items():

@@ -227,7 +227,7 @@ def parse(text: str, path: Path, kind: str) -> Spec:
     from uw_manipulator.paths import config_file
 
     try:
-        doc = yaml.safe_load(text)
+        doc = schema.load_ros_yaml(text)     # numbers as in the base parameter files
     except yaml.YAMLError as exc:
         raise SpecError(f"spec: not valid YAML ({' '.join(str(exc).split())})") from None
     if not isinstance(doc, dict):
