@@ -378,6 +378,15 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
     assert {t: len(v) for t, v in got.items()} == {t: c for t, c in counts.items() if c}
 
 
+def test_channel_info_lists_each_channel_once(recorded):
+    from uw_manipulator.bag import channel_info
+
+    topics = [t for t, _, _ in channel_info(recorded)]
+    in_bag = [t["topic_metadata"]["name"]
+              for t in read_metadata(recorded)["topics_with_message_count"]]
+    assert sorted(topics) == sorted(in_bag), topics
+
+
 def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path):
     """The player waits for the recorder on every topic, and for its acknowledgements before it
     exits: then all that was replayed is in the recorder, which records it when stopped."""
@@ -393,6 +402,10 @@ def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     rec.signal(signal.SIGINT)
     assert rec.wait(30) == 0
+    # One publisher per topic: a player that made one per channel record (the summary repeats
+    # them) had two on /clock, and the recorder took the replay for two graphs.
+    assert "mixed_sources" not in read_metadata(again)["custom_data"], read_metadata(again)
+    assert "several publishers" not in rec.text(), rec.text()
     first = {}
     for topic, _, t, data in iter_messages(recorded, LOCKSTEP_TOPICS):
         first.setdefault(topic, []).append(bytes(data))

@@ -52,20 +52,21 @@ def iter_messages(path, topics=None):
 
 
 def channel_info(path) -> list[tuple[str, str, str]]:
-    """(topic, type, offered_qos_profiles) of every channel, from a complete or truncated file."""
-    out = []
+    """(topic, type, offered_qos_profiles) of every channel, once each, from a complete or
+    truncated file (a complete file's summary repeats the data section's channels)."""
+    channels = {}
     with open(bag_file(path), "rb") as fh:
         schemas = {}
         try:
             for rec in StreamReader(fh, skip_magic=False).records:
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel):
-                    out.append((rec.topic, schemas.get(rec.schema_id, ""),
-                                rec.metadata.get("offered_qos_profiles", "")))
+                elif isinstance(rec, Channel) and rec.id not in channels:
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""),
+                                        rec.metadata.get("offered_qos_profiles", ""))
         except (McapError, EOFError, ValueError):
             pass  # truncated tail
-    return out
+    return list(channels.values())
 
 
 def has_summary(path) -> bool:
