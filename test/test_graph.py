@@ -518,9 +518,24 @@ def test_sigterm_stops_run_and_its_graph(graph, tmp_path):
     # plant, trajectory, controller, and the zygote they were forked from
     assert len(graph_processes(marker)) == 4
     p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=60)
+    out, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert graph_processes(marker) == []
+    # Said as an interruption, with where the logs are, not as a failure.
+    assert "interrupted after" in out and f"logs in {marker}" in out, out
+    assert "failed" not in out and "error" not in err, out + err
+
+
+def test_a_run_without_bag_or_log_dir_leaves_no_logs_behind_unless_it_fails(graph, tmp_path):
+    """Its node logs go to a temporary directory, removed once the run has ended well (each
+    such run had left a /tmp/uw-run-* behind)."""
+    env = {**graph.env, "TMPDIR": str(tmp_path)}
+    r = subprocess.run([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller", "smc",
+                        "--no-bag", "--params", PAPER, "--duration", "0.1"], env=env,
+                       capture_output=True, text=True, timeout=120, start_new_session=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "finished: 100 steps" in r.stdout and "logs in" not in r.stdout, r.stdout
+    assert not list(tmp_path.glob("uw-run-*")), list(tmp_path.iterdir())
 
 
 def test_killed_run_leaves_no_graph_behind(graph, tmp_path):

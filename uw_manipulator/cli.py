@@ -28,10 +28,14 @@ def _params_files(names):
 
 
 def cmd_simulate(args) -> int:
-    from uw_manipulator import config
-    from uw_manipulator.metrics import summarize
-    from uw_manipulator.simulator import simulate_compiled
+    import numpy as np
 
+    from uw_manipulator import config
+    from uw_manipulator.metrics import SETTLE_TIME, summarize
+    from uw_manipulator.simulator import SimResult, simulate_compiled
+
+    if args.out:
+        SimResult.check_path(args.out)          # before the run, not after it
     files = config.load_yaml(_params_files(args.params))
     plant_p = config.node_params(files, "plant")
     ctrl_p = config.node_params(files, CONTROLLERS[args.controller])
@@ -50,9 +54,11 @@ def cmd_simulate(args) -> int:
                             substeps=plant_p["substeps"] or None, x0=config.initial_state(plant_p))
     wall = time.perf_counter() - t0
     m = summarize(res)
+    settled = m["rms_error_settled"]
+    settled = (f"{settled[0]:.4g} / {settled[1]:.4g} rad" if not np.isnan(settled).any()
+               else f"n/a (the run ends before t = {SETTLE_TIME:g} s)")
     print(f"{args.controller}: {len(res.t)} steps of {res.meta['dt'] * 1e3:g} ms in {wall:.3f} s; "
-          f"RMS error after transient {m['rms_error_settled'][0]:.4g} / "
-          f"{m['rms_error_settled'][1]:.4g} rad; peak |tau| {m['peak_torque'][0]:.4g} / "
+          f"RMS error after transient {settled}; peak |tau| {m['peak_torque'][0]:.4g} / "
           f"{m['peak_torque'][1]:.4g} N·m; torque above 20 Hz (RMS) "
           f"{m['chatter_rms'][0]:.4g} / {m['chatter_rms'][1]:.4g} N·m")
     if args.out:
@@ -130,6 +136,7 @@ class Progress:
 
 
 def cmd_run(args) -> int:
+    import shutil
     import tempfile
     from pathlib import Path
 
@@ -137,8 +144,10 @@ def cmd_run(args) -> int:
     from uw_manipulator.launcher import run_graph
 
     files = _params_files(args.params)
-    plant_p = schema.node_params(schema.load_yaml(files), "plant")
-    duration = args.duration if args.duration is not None else plant_p["duration"]
+    # --duration checked as the plant will check it, before anything starts.
+    plant_p = schema.node_params(schema.load_yaml(files), "plant",
+                                 None if args.duration is None else {"duration": args.duration})
+    duration = plant_p["duration"]
     if args.no_bag and args.bag:
         raise CliError("--bag and --no-bag exclude each other")
     bag = None
@@ -147,6 +156,7 @@ def cmd_run(args) -> int:
         if bag.exists():
             raise CliError(f"bag {bag} exists already; choose a new --bag directory")
         bag.parent.mkdir(parents=True, exist_ok=True)
+    scratch = not args.log_dir and bag is None     # logs only worth keeping if it fails
     run_dir = Path(args.log_dir or (bag.parent / (bag.name + ".logs") if bag is not None
                                     else tempfile.mkdtemp(prefix="uw-run-")))
     prog = Progress(f"{args.controller} {args.mode or plant_p['mode']}", duration or None)
@@ -154,11 +164,17 @@ def cmd_run(args) -> int:
     out = run_graph(args.controller, files, run_dir, mode=args.mode, duration=args.duration,
                     bag=bag, domain_id=args.domain_id, namespace=ns,
                     monitor=prog.monitor(args.domain_id, ns), stats_readers=1)
-    if out.code == 0:
-        prog.done(f"finished: {prog.summary()}{out.wall:.1f} s wall"
-                  + (f"; bag {bag}" if bag else "") + f"; logs in {run_dir}")
+    kept = f"; bag {bag}" if bag else ""
+    if out.code == 0 and scratch:
+        shutil.rmtree(run_dir, ignore_errors=True)
     else:
-        prog.done("failed")
+        kept += f"; logs in {run_dir}"
+    if out.code == 0:
+        prog.done(f"finished: {prog.summary()}{out.wall:.1f} s wall{kept}")
+    elif out.code == 130:
+        prog.done(f"interrupted after {out.wall:.1f} s wall{kept}")
+    else:
+        prog.done(f"failed{kept}")
         print(f"uw-manipulator run: error: {out.message}", file=sys.stderr)
     return out.code
 
@@ -226,6 +242,9 @@ def cmd_paper(args) -> int:
 
     from uw_manipulator.launcher import run_graph
 
+    if args.duration is not None and not args.duration > 0:
+        raise CliError("--duration must be > 0 s (it shortens every run; each run's own "
+                       "duration comes from the paper's files)")
     out = Path(args.out)
     bags_dir, logs_dir = out / "bags", out / "logs"
     runs = [r for r in PAPER_RUNS if not args.only or any(o in r[0] for o in args.only)]

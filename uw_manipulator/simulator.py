@@ -135,8 +135,15 @@ class SimResult:
                    qd=pair("theta_d"), dqd=pair("omega_d"), ddqd=pair("alpha_d"),
                    tau=pair("tau"), internals=internals, meta=dict(meta or {}))
 
+    @staticmethod
+    def check_path(path) -> None:
+        """Raise ValueError unless :meth:`save` can write ``path`` (by its extension)."""
+        if not str(path).endswith((".csv", ".npz")):
+            raise ValueError(f"output file must end in .csv or .npz (got {str(path)!r})")
+
     def save(self, path) -> None:
         """Write ``.csv`` (repr floats: read back bit-exact) or ``.npz``, by extension."""
+        self.check_path(path)
         path = str(path)
         cols = self.columns()
         if path.endswith(".npz"):
@@ -148,8 +155,6 @@ class SimResult:
                 w.writerow(names)
                 for row in zip(*(cols[n].tolist() for n in names)):
                     w.writerow([repr(v) for v in row])
-        else:
-            raise ValueError(f"output file must end in .csv or .npz (got {path!r})")
 
     @classmethod
     def load(cls, path) -> "SimResult":
