@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from conftest import REPO
 from uw_manipulator import cli
 from uw_manipulator.studies import sampling, spec as S
 
@@ -157,3 +158,22 @@ def test_draws_are_paired_and_independent_of_the_sample_count():
     cur = np.array([s.values["plant.current"] for s in sampling.draw(sp.vary, 7, 400)])
     assert np.all(np.abs(cur) <= [0.2, 0.1]) and cur[:, 1].std() < cur[:, 0].std()
     assert many[0].overrides()["plant"].keys() == {"cd", "current", "rho"}
+
+
+SHIPPED = REPO / "config" / "studies"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in SHIPPED.glob("*.yaml")))
+def test_every_shipped_spec_is_valid_and_found_by_its_bare_name(name, tmp_path, monkeypatch):
+    """The specs in config/studies/ (installed to share/uw_manipulator/config/studies/) load by
+    bare name from any directory, as ``--params`` presets do, and pass validation."""
+    monkeypatch.chdir(tmp_path)
+    kind = "tune" if "search:" in (SHIPPED / name).read_text() else "sweep"
+    sp = S.load(name, kind)
+    assert sp.path.name == name and sp.path.is_file()
+    assert sampling.checked(sp, sampling.draw(sp.vary, sp.seed, sp.samples))
+
+
+def test_a_missing_spec_names_where_it_looked():
+    with pytest.raises(S.SpecError, match=r"spec 'nosuch\.yaml' not found .*config/studies/"):
+        S.load("nosuch.yaml", "sweep")

@@ -1,4 +1,6 @@
-"""``uw-manipulator``: the project's command line (see ``uw-manipulator --help``)."""
+"""uw-manipulator: simulate, run, record, replay and report the two-link underwater manipulator
+(SMC and FSMC, Huang & Wang 2023) through ROS 2 graphs or offline; `uw-manipulator COMMAND --help`
+for each command."""
 
 from __future__ import annotations
 

@@ -19,17 +19,18 @@ def share_dirs() -> list[Path]:
     return [d for d in dirs if (d / "package.xml").exists()]
 
 
-def config_file(name: str) -> Path:
-    """A file given by path, or a preset under ``config/`` of the installed or source package."""
+def config_file(name: str, folder: str = "config", what: str = "parameter file") -> Path:
+    """A file given by path, or a preset under ``folder`` (``config/``, or ``config/studies/``
+    for study specs) of the installed or source package."""
     p = Path(name)
     if p.exists():
         return p
     for d in share_dirs():
-        cand = d / "config" / p.name
+        cand = d / folder / p.name
         if cand.exists():
             return cand
-    raise FileNotFoundError(f"parameter file {name!r} not found (looked in the current directory "
-                            "and the package's config/)")
+    raise FileNotFoundError(f"{what} {name!r} not found (looked in the current directory "
+                            f"and the package's {folder}/)")
 
 
 #: Socket of a warm server (``uw-manipulator serve``) that ``run`` and ``paper`` should use;

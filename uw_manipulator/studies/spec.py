@@ -339,8 +339,14 @@ def _parse_tune(doc: dict, spec: Spec) -> None:
 
 
 def load(path, kind: str) -> Spec:
-    """Read and validate the spec file at ``path``."""
-    path = Path(path)
+    """Read and validate the spec file at ``path`` (or a spec shipped in ``config/studies/``,
+    by its bare name, as ``--params`` finds presets)."""
+    from uw_manipulator.paths import config_file
+
+    try:
+        path = config_file(str(path), "config/studies", "spec")
+    except FileNotFoundError as exc:
+        raise SpecError(f"spec: {exc}") from None
     try:
         text = path.read_text()
     except OSError as exc:
