@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
+from uw_manipulator.cli import main as cli_main
 from uw_manipulator.simulator import SimResult
 
 PAPER = str(REPO / "config" / "paper.yaml")
@@ -38,19 +39,22 @@ def test_simulate_error_is_one_line(tmp_path):
     assert r.stderr.count("\n") == 1 and "'dt'" in r.stderr
 
 
-def test_simulate_checks_its_output_file_before_it_runs(tmp_path):
-    r = cli("simulate", "--controller", "smc", "--params", PAPER, "--out", str(tmp_path / "x.txt"))
-    assert r.returncode == 1
-    assert r.stderr == ("uw-manipulator simulate: error: output file must end in .csv or .npz "
-                        f"(got '{tmp_path / 'x.txt'}')\n"), r.stderr
-    assert "steps" not in r.stdout, r.stdout        # nothing ran
+def test_simulate_checks_its_output_file_before_it_runs(tmp_path, capsys):
+    code = cli_main(["simulate", "--controller", "smc", "--params", PAPER,
+                     "--out", str(tmp_path / "x.txt")])
+    out, err = capsys.readouterr()
+    assert code == 1
+    assert err == ("uw-manipulator simulate: error: output file must end in .csv or .npz "
+                   f"(got '{tmp_path / 'x.txt'}')\n"), err
+    assert "steps" not in out, out        # nothing ran
 
 
-def test_simulate_shorter_than_the_transient_says_so_instead_of_nan():
-    r = cli("simulate", "--controller", "smc", "--params", PAPER, "--duration", "0.5")
-    assert r.returncode == 0, r.stderr
-    assert "RMS error after transient n/a (the run ends before t = 2 s)" in r.stdout, r.stdout
-    assert "nan" not in r.stdout, r.stdout
+def test_simulate_shorter_than_the_transient_says_so_instead_of_nan(capsys):
+    assert cli_main(["simulate", "--controller", "smc", "--params", PAPER,
+                     "--duration", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "RMS error after transient n/a (the run ends before t = 2 s)" in out, out
+    assert "nan" not in out, out
 
 
 @pytest.mark.parametrize("command,message", [
@@ -58,10 +62,12 @@ def test_simulate_shorter_than_the_transient_says_so_instead_of_nan():
      "uw-manipulator run: error: parameter 'duration' = -1.0 is not allowed: expected [0, "),
     (["paper", "--duration", "0"], "uw-manipulator paper: error: --duration must be > 0 s"),
 ])
-def test_a_bad_duration_is_refused_before_a_graph_starts(tmp_path, command, message):
-    r = cli(*command, "--out" if command[0] == "paper" else "--log-dir", str(tmp_path / "out"))
-    assert r.returncode == 1 and r.stderr.startswith(message), r.stderr
-    assert not (tmp_path / "out").exists() and r.stdout == "", r.stdout
+def test_a_bad_duration_is_refused_before_a_graph_starts(tmp_path, capsys, command, message):
+    code = cli_main([*command, "--out" if command[0] == "paper" else "--log-dir",
+                     str(tmp_path / "out")])
+    out, err = capsys.readouterr()
+    assert code == 1 and err.startswith(message), err
+    assert not (tmp_path / "out").exists() and out == "", out
 
 
 def test_report_workers_are_checked_before_the_bags_are_read(tmp_path):
