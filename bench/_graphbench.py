@@ -25,8 +25,9 @@ def env(domain: int = DOMAIN) -> dict:
 
 
 def cli(*args: str) -> list[str]:
-    """``uw-manipulator ARGS`` with this interpreter."""
-    return [sys.executable, "-m", "uw_manipulator.cli", *args]
+    """``uw-manipulator ARGS`` with this interpreter and the installed package (``-P``: from a
+    checkout, ``-m`` would import the checkout's copy, whose numba cache is another)."""
+    return [sys.executable, "-P", "-m", "uw_manipulator.cli", *args]
 
 
 def kill_group(p: subprocess.Popen) -> None:

@@ -90,7 +90,7 @@ def main() -> int:
 def report(bags, *extra) -> tuple[float, str]:
     """Wall time (s) and output of ``uw-manipulator report`` over ``bags`` as a process."""
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "uw_manipulator.cli", "report", *map(str, bags),
+        cmd = [sys.executable, "-P", "-m", "uw_manipulator.cli", "report", *map(str, bags),
                "--out", out, *extra]
         t0 = time.perf_counter()
         r = subprocess.run(cmd, capture_output=True, text=True)

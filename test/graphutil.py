@@ -19,6 +19,9 @@ from uw_manipulator.launcher import node_command  # noqa: F401  (tests start fre
 #: Test runs on one machine split ROS domains 1..100 into blocks; a run holds one block (an
 #: flock, released when the process ends) and gives each test the next domain of it, so two
 #: runs at the same time never share a domain (a pid-based offset did not guarantee that).
+#: ``uw-manipulator`` as the tests start it: this interpreter and the installed package, as in
+#: the test process itself (``-P``: ``-m`` from the checkout would import the checkout's copy).
+CLI = (sys.executable, "-P", "-m", "uw_manipulator.cli")
 DOMAIN_BLOCK = 25
 
 
@@ -175,7 +178,7 @@ class GraphHarness:
 
     def cli(self, *args: str, timeout: float = 300, cwd=None) -> subprocess.CompletedProcess:
         """``uw-manipulator ARGS`` in its own session, killed with its group on timeout."""
-        p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", *args],
+        p = subprocess.Popen([*CLI, *args],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=self.env, start_new_session=True, cwd=cwd)
         try:

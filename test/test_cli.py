@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
+from graphutil import CLI
 from uw_manipulator.cli import main as cli_main
 from uw_manipulator.simulator import SimResult
 
@@ -15,7 +16,7 @@ PAPER = str(REPO / "config" / "paper.yaml")
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "uw_manipulator.cli", *args],
+    return subprocess.run([*CLI, *args],
                           capture_output=True, text=True, timeout=300, **kw)
 
 

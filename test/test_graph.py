@@ -9,7 +9,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -18,7 +17,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
 from conftest import REPO
-from graphutil import Proc, catches, wait_until
+from graphutil import CLI, Proc, catches, wait_until
 from uw_manipulator import config, graphspec, names
 from uw_manipulator.bag import read_metadata, read_run
 from uw_manipulator.launcher import graph_processes
@@ -399,7 +398,7 @@ def test_signal_during_start_up_imports_is_a_clean_exit(graph, sig, entry):
     from uw_manipulator.launcher import node_command
 
     # A fresh process (not one forked from the test run's warm zygote): start-up is the point.
-    cmd = [sys.executable, "-m", "uw_manipulator.cli", "node", "fsmc_controller"] \
+    cmd = [*CLI, "node", "fsmc_controller"] \
         if entry == "cli" else node_command("fsmc_controller")
     p = graph.node("fsmc_controller", cmd=cmd)
     # Python itself catches SIGINT from the start; SIGTERM only once the entry point has taken
@@ -447,7 +446,7 @@ def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_
     stepping in lockstep it has often acknowledged the last state already, and its
     publishers then have nothing to wait for."""
     bag, logs = tmp_path / "bag", tmp_path / "logs"
-    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+    p = subprocess.Popen([*CLI, "run", "--controller",
                           "smc", "--params", PAPER, "--mode", "realtime", "--duration", "0",
                           "--bag", str(bag), "--log-dir", str(logs)],
                          env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
@@ -502,7 +501,7 @@ def test_consecutive_short_runs_never_fail_and_each_controller_swaps_in(graph, t
 
 def _start_run(graph, tmp_path):
     logs = tmp_path / "logs"
-    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+    p = subprocess.Popen([*CLI, "run", "--controller",
                           "smc", "--no-bag", "--params", PAPER, "--duration", "0", "--log-dir",
                           str(logs)],
                          env=graph.env, start_new_session=True, stdout=subprocess.PIPE,
@@ -530,7 +529,7 @@ def test_a_run_without_bag_or_log_dir_leaves_no_logs_behind_unless_it_fails(grap
     """Its node logs go to a temporary directory, removed once the run has ended well (each
     such run had left a /tmp/uw-run-* behind)."""
     env = {**graph.env, "TMPDIR": str(tmp_path)}
-    r = subprocess.run([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller", "smc",
+    r = subprocess.run([*CLI, "run", "--controller", "smc",
                         "--no-bag", "--params", PAPER, "--duration", "0.1"], env=env,
                        capture_output=True, text=True, timeout=120, start_new_session=True)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -16,7 +16,7 @@ import pytest
 from sensor_msgs.msg import JointState
 
 from conftest import REPO
-from graphutil import Proc, catches, wait_until
+from graphutil import CLI, Proc, catches, wait_until
 from uw_manipulator import paths
 from uw_manipulator.bag import read_metadata, read_run
 from uw_manipulator.launcher import graph_processes
@@ -56,7 +56,7 @@ class Server:
         # ``cwd``: where its commands start from (``-m`` imports the package found there
         # first, and a server with another copy than the command's is refused).
         with open(self.log, "w") as fh:
-            self.popen = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "serve",
+            self.popen = subprocess.Popen([*CLI, "serve",
                                            "--socket", self.socket], env=env, stdout=fh,
                                           stderr=subprocess.STDOUT, start_new_session=True,
                                           cwd=cwd)
@@ -127,7 +127,7 @@ def test_the_server_ends_with_sigterm_and_takes_its_waiting_processes(server):
 
 def test_a_killed_command_takes_its_graph_with_it(graph, server, tmp_path):
     logs = tmp_path / "logs"
-    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+    p = subprocess.Popen([*CLI, "run", "--controller",
                           "smc", "--no-bag", "--params", PAPER, "--duration", "0", "--log-dir",
                           str(logs)], env=graph.env, start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -203,7 +203,7 @@ def test_two_graphs_at_once_from_the_server(graph, server, tmp_path):
     procs = []
     for k in range(2):
         (tmp_path / f"cli{k}.log").write_text("")
-        p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+        p = subprocess.Popen([*CLI, "run", "--controller",
                               "fsmc", "--params", PAPER, "--duration", "0.3", "--bag",
                               str(tmp_path / f"bag{k}"), "--log-dir", str(tmp_path / f"logs{k}")],
                              env=dict(graph.env, ROS_DOMAIN_ID=str(first + k)),
@@ -274,7 +274,7 @@ def test_a_killed_simulate_client_interrupts_its_command(graph, tmp_path):
 
 
 def check_killed_simulate(graph, server, tmp_path):
-    p = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "simulate", "--controller",
+    p = subprocess.Popen([*CLI, "simulate", "--controller",
                           "smc", "--params", PAPER, "--duration", "10000"], env=graph.env,
                          cwd=tmp_path, start_new_session=True, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL)

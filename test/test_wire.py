@@ -16,6 +16,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from graphutil import CLI
 from uw_manipulator.nodes._common import DATA_QOS
 
 
@@ -244,7 +245,6 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
     """A client polling the plant's parameters through the end of a run gets a reply every
     time, or finds the service gone: never a request left without an answer."""
     import subprocess
-    import sys
 
     from conftest import REPO
 
@@ -259,7 +259,7 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
     # once ended before the client had seen it at all (twice: the subscriber alone did not do).
     wait = graphspec.write_overlay(graph.tmp / "wait.yaml",
                                    {"plant": {"startup_subscribers": 2}})
-    run = subprocess.Popen([sys.executable, "-m", "uw_manipulator.cli", "run", "--controller",
+    run = subprocess.Popen([*CLI, "run", "--controller",
                             "smc", "--no-bag", "--params", str(REPO / "config" / "paper.yaml"),
                             "--params", str(wait), "--duration", "1.0"], env=graph.env,
                            start_new_session=True, stdout=subprocess.DEVNULL,
