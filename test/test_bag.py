@@ -378,6 +378,24 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
     assert {t: len(v) for t, v in got.items()} == {t: c for t, c in counts.items() if c}
 
 
+def offered(bag) -> dict:
+    """Topic -> (durability, depth) of the bag's offered QoS, from the MCAP channels (what a
+    player reads); metadata.yaml must say the same."""
+    import yaml
+
+    from uw_manipulator.bag import channel_info
+
+    out = {}
+    for topic, _, qos in channel_info(bag):
+        prof = yaml.safe_load(qos)[0]
+        out[topic] = (prof["durability"], prof["depth"])
+    meta = {t["topic_metadata"]["name"]: yaml.safe_load(t["topic_metadata"]
+                                                        ["offered_qos_profiles"])[0]
+            for t in read_metadata(bag)["topics_with_message_count"]}
+    assert {t: (p["durability"], p["depth"]) for t, p in meta.items()} == out
+    return out
+
+
 def test_channel_info_lists_each_channel_once(recorded):
     from uw_manipulator.bag import channel_info
 
@@ -385,6 +403,16 @@ def test_channel_info_lists_each_channel_once(recorded):
     in_bag = [t["topic_metadata"]["name"]
               for t in read_metadata(recorded)["topics_with_message_count"]]
     assert sorted(topics) == sorted(in_bag), topics
+
+
+def test_the_bag_says_what_the_writers_offered(recorded):
+    """The recorder subscribes to the run's topics before their writers exist; the bag still
+    gives each topic its writers' durability (the plant's stats and finish flag are latched),
+    so that a replay latches them too.  It had written 'volatile' for all of them."""
+    qos = offered(recorded)
+    assert qos["/plant/finished"] == qos["/plant/stats"] == ("transient_local", 1), qos
+    for topic in LOCKSTEP_TOPICS:
+        assert qos[topic] == ("volatile", 1000), (topic, qos[topic])
 
 
 def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path):
@@ -406,6 +434,8 @@ def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path)
     # them) had two on /clock, and the recorder took the replay for two graphs.
     assert "mixed_sources" not in read_metadata(again)["custom_data"], read_metadata(again)
     assert "several publishers" not in rec.text(), rec.text()
+    # Latched topics were replayed latched (the player offers what the bag says).
+    assert offered(again)["/plant/finished"] == ("transient_local", 1)
     first = {}
     for topic, _, t, data in iter_messages(recorded, LOCKSTEP_TOPICS):
         first.setdefault(topic, []).append(bytes(data))

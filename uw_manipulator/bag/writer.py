@@ -121,8 +121,11 @@ class _Chunks:
 class TopicInfo:
     name: str
     msgtype: str
+    #: ``offered_qos_profiles``: may be changed until the channel is registered.
     qos: str
-    channel_id: int
+    #: The MCAP channel, or None until the topic's first message is written
+    #: (``register_later``, :meth:`BagWriter.add_topic`).
+    channel_id: int | None
     count: int = 0
 
 
@@ -176,26 +179,39 @@ class BagWriter:
         self._chunks = (_Chunks(self._writer, self.chunk_size) if _Chunks.usable(self._writer)
                         else None)
         self._schemas: dict[str, int] = {}
+        self._unregistered = False      # a topic waits for its first message (add_topic)
         self.t_first: int | None = None
         self.t_last = 0
         self.closed = False
         self.write_metadata()
 
-    def add_topic(self, name: str, msgtype: str, qos: str | None = None) -> TopicInfo:
-        """Register a topic (idempotent); its channel carries ``offered_qos_profiles``."""
+    def add_topic(self, name: str, msgtype: str, qos: str | None = None,
+                  register_later: bool = False) -> TopicInfo:
+        """Register a topic (idempotent); its channel carries ``offered_qos_profiles``.
+
+        With ``register_later`` the channel is written with the topic's first message (or when
+        the bag closes), carrying ``info.qos`` as it is then: a recorder that subscribes before
+        the writers exist learns their QoS (a latched topic's durability) only once they are
+        there.  An unknown type raises :class:`BagError` here either way.
+        """
         if name in self.topics:
             return self.topics[name]
         if msgtype not in self._schemas:
             self._schemas[msgtype] = self._writer.register_schema(
                 name=msgtype, encoding="ros2msg",
                 data=message_definition(msgtype).encode())
-        qos = qos if qos is not None else qos_yaml()
-        cid = self._writer.register_channel(topic=name, message_encoding="cdr",
-                                            schema_id=self._schemas[msgtype],
-                                            metadata={"offered_qos_profiles": qos})
-        info = TopicInfo(name, msgtype, qos, cid)
+        info = TopicInfo(name, msgtype, qos if qos is not None else qos_yaml(), None)
+        if not register_later:
+            self._register(info)
+        else:
+            self._unregistered = True
         self.topics[name] = info
         return info
+
+    def _register(self, info: TopicInfo) -> None:
+        info.channel_id = self._writer.register_channel(
+            topic=info.name, message_encoding="cdr", schema_id=self._schemas[info.msgtype],
+            metadata={"offered_qos_profiles": info.qos})
 
     def _failed(self, exc: OSError) -> BagError:
         """The one-line error for a failed write (a full disk, a vanished directory)."""
@@ -224,6 +240,11 @@ class BagWriter:
         """
         if not entries:
             return
+        if self._unregistered:
+            for e in entries:
+                if e[0].channel_id is None:
+                    self._register(e[0])
+            self._unregistered = any(t.channel_id is None for t in self.topics.values())
         times = [e[2] for e in entries]
         lo, hi = min(times), max(times)
         self.t_first = lo if self.t_first is None else min(self.t_first, lo)
@@ -258,6 +279,9 @@ class BagWriter:
             return
         self.closed = True
         try:
+            for info in self.topics.values():    # topics that got no message are listed too
+                if info.channel_id is None:
+                    self._register(info)
             self._writer.finish()
             self._fh.close()
             self.write_metadata()

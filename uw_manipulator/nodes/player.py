@@ -29,7 +29,14 @@ def _qos(offered: str) -> QoSProfile:
         prof = {}
     reliable = str(prof.get("reliability", "reliable")).lower() in ("reliable", "1")
     latched = str(prof.get("durability", "volatile")).lower() in ("transient_local", "1")
-    return QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
+    # A latched topic keeps what its writer kept for late subscribers (the recorder writes
+    # depth 1; rosbag2 writes 0, unknown), not 1,000 old samples.
+    try:
+        depth = int(prof.get("depth") or 0)
+    except (TypeError, ValueError):
+        depth = 0
+    depth = depth if depth > 0 else (1 if latched else 1000)
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE if reliable
                       else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
                       else DurabilityPolicy.VOLATILE)

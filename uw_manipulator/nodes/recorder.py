@@ -49,16 +49,26 @@ from uw_manipulator.simtime import set_stamp
 SOLE_SOURCE = (names.CLOCK, names.JOINT_STATES)
 
 
+def offered_by(infos) -> tuple[bool, bool]:
+    """(reliable, latched) that a reader compatible with every one of these writers (and, for
+    latched, given their history) may ask for."""
+    return (all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos),
+            all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos))
+
+
 class _Topic:
     """What the recorder keeps per recorded topic."""
 
-    __slots__ = ("name", "info", "stamped", "is_clock", "tracker", "sub", "sources")
+    __slots__ = ("name", "info", "stamped", "is_clock", "tracker", "sub", "sources",
+                 "learn_offered")
 
-    def __init__(self, name, info, stamped, is_clock):
+    def __init__(self, name, info, stamped, is_clock, learn_offered=False):
         self.name, self.info, self.stamped, self.is_clock = name, info, stamped, is_clock
         self.tracker = SequenceTracker()
         self.sub = None
         self.sources: list[str] = []
+        #: Its bag channel waits for the first message, to carry the writers' QoS.
+        self.learn_offered = learn_offered
 
 
 class RecorderNode(SchemaNode):
@@ -105,7 +115,9 @@ class RecorderNode(SchemaNode):
             topic, sep, msgtype = entry.partition("=")
             if not sep:
                 raise StartupError(f"subscribe_at_start entry {entry!r} is not topic=type")
-            self.subscribe(topic, msgtype, reliable=True, latched=False)
+            # Subscribed before its writers exist (their QoS unknown): a reliable volatile
+            # reader matches any reliable writer; the bag says what the writers offer.
+            self.subscribe(topic, msgtype, reliable=True, latched=False, learn_offered=True)
         self.ready_subs = [t.sub for t in self.topics.values() if t.sub is not None]
         if self.ready_subs:
             self.signal_ready_when_connected(self.ready_subs,
@@ -157,18 +169,31 @@ class RecorderNode(SchemaNode):
                 continue
             if not infos:
                 continue
-            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-                           for i in infos)
-            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                          for i in infos)
-            self.subscribe(topic, types[0], reliable, latched)
+            self.subscribe(topic, types[0], *offered_by(infos))
 
-    def subscribe(self, topic: str, msgtype: str, reliable: bool, latched: bool):
+    def offered(self, reliable: bool, latched: bool) -> str:
+        """``offered_qos_profiles`` for writers of this reliability and durability: depth 1
+        for a latched topic (what a player should keep for a late subscriber), else ours."""
+        return qos_yaml(reliable, latched, 1 if latched else self.values["depth"])
+
+    def offered_now(self, topic: str, guess: str) -> str:
+        """What the writers of ``topic`` other than us offer now (``guess`` when none is
+        known)."""
+        me = (self.get_name(), self.get_namespace())
+        infos = [i for i in self.get_publishers_info_by_topic(topic)
+                 if (i.node_name, i.node_namespace) != me]
+        return self.offered(*offered_by(infos)) if infos else guess
+
+    def subscribe(self, topic: str, msgtype: str, reliable: bool, latched: bool,
+                  learn_offered: bool = False):
+        """Record ``topic``; with ``learn_offered`` the bag's QoS for it is what its writers
+        offer when its first message is taken (:meth:`offered_now`)."""
         pkg, _, name = msgtype.partition("/msg/")
         depth = self.values["depth"]
         try:
             cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-            info = self.writer.add_topic(topic, msgtype, qos_yaml(reliable, latched, depth))
+            info = self.writer.add_topic(topic, msgtype, self.offered(reliable, latched),
+                                         register_later=learn_offered)
         except (ImportError, AttributeError, BagError) as exc:
             self.warn_throttled(f"type:{topic}", f"cannot record {topic} ({msgtype}): {exc}", 60)
             return
@@ -176,7 +201,7 @@ class RecorderNode(SchemaNode):
             self.take_over_sim_clock()   # this subscription feeds the node's clock too
         fields = iter(cls.get_fields_and_field_types().items())
         stamped = next(fields, None) == ("header", "std_msgs/Header")
-        entry = _Topic(topic, info, stamped, topic == names.CLOCK)
+        entry = _Topic(topic, info, stamped, topic == names.CLOCK, learn_offered)
         qos = QoSProfile(depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE if reliable
                          else ReliabilityPolicy.BEST_EFFORT,
@@ -218,6 +243,9 @@ class RecorderNode(SchemaNode):
         out = []
         now_wall = time.monotonic_ns()
         for entry, data, info in batch:
+            if entry.learn_offered:     # its first message: the writers are known now
+                entry.learn_offered = False
+                entry.info.qos = self.offered_now(entry.name, entry.info.qos)
             entry.tracker.observe(info["publication_sequence_number"])
             tick = cdr_stamp_ns(data) if entry.is_clock else None
             if tick is not None and tick >= 0:   # a /clock without a valid tick: as others
