@@ -295,6 +295,30 @@ def test_parameter_calls_are_answered_until_the_node_is_gone(graph, ros):
     assert replies > 0 and silent == 0, (replies, silent)
 
 
+@pytest.mark.parametrize("where", ["file", "-p"])
+def test_a_misspelled_parameter_given_to_the_node_stops_it(graph, tmp_path, where):
+    """A name the node does not have, in its own section or by ``-p``: exit 1 naming it, as
+    ``simulate`` refuses the same file (it had been a warning, and the run went on with the
+    default duration).  A shared '/**' section may hold other nodes' names: the node runs."""
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/**:\n  ros__parameters:\n    robot_description: arm\n"
+                    "/**/plant:\n  ros__parameters:\n    durtion: 1.0\n")
+    args = ["--params-file", str(typo)] if where == "file" else ["-p", "plant:durtion:=1.0"]
+    p = graph.node("plant", *args)
+    assert p.wait(60) == 1, p.text()
+    section = "section '/**/plant'" if where == "file" else "-p"
+    assert f"parameter 'durtion' is not a parameter of plant ({section}); did you mean " \
+           "'duration'?" in p.text(), p.text()
+    shared = tmp_path / "shared.yaml"
+    shared.write_text("/**:\n  ros__parameters:\n    robot_description: arm\n")
+    p = graph.node("plant", "--params-file", str(shared), "-p", "trajectory:durtion:=1.0")
+    probe = graph.probe()
+    assert probe.spin_until(lambda: "plant" in probe.node.get_node_names(), 60), p.text()
+    p.signal(signal.SIGINT)
+    assert p.wait(30) == 0, p.text()
+    assert "ignoring parameters this node does not have: robot_description" in p.text()
+
+
 def test_a_reloaded_parameter_dump_raises_no_warning(graph, tmp_path):
     """`ros2 param dump /plant` also writes rclpy's own parameters: not foreign ones."""
     dump = tmp_path / "plant.yaml"

@@ -541,19 +541,49 @@ def node_params(files, node: str, overrides: dict | None = None, strict: bool = 
     """
     spec = schema(node)
     fqn = fully_qualified(node, namespace)
+    if strict:
+        check_own_sections(files, node, fqn)
     values = {name: p.default for name, p in spec.items()}
     for key, body in files.items():
-        if not _matches(key, fqn):
-            continue
-        by_name = key.strip().rstrip("/").split("/")[-1] == node
-        for name, v in body.items():
-            if name in spec:
-                values[name] = v
-            elif strict and by_name and name != "use_sim_time":
-                raise ParameterError(f"parameter '{name}' is not a parameter of {node}; known: "
-                                     f"{', '.join(sorted(spec))}")
+        if _matches(key, fqn):
+            values.update((name, v) for name, v in body.items() if name in spec)
     values.update(overrides or {})
     return {name: spec[name].check(v) for name, v in values.items()}
+
+
+#: Parameters rclpy declares on every node: a reloaded ``ros2 param dump`` holds them (and
+#: ``qos_overrides.*`` entries), and they are nobody's typo.
+RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def check_own_sections(files, node: str, fqn: str) -> None:
+    """Raise :class:`ParameterError` for a name that a section meant for the node ``fqn`` by
+    name (``plant:``, ``/**/plant:``, ``/arm1/plant:``) gives but the schema of ``node`` does
+    not declare (nor rclpy): a typo such as ``durtion``.  Sections for every node (``/**``)
+    may hold parameters of other nodes, even of other packages, and are not checked."""
+    name_of = fqn.rsplit("/", 1)[-1]
+    for key, body in files.items():
+        if not _matches(key, fqn) or key.strip().rstrip("/").split("/")[-1] != name_of:
+            continue
+        for name in body:
+            if is_foreign(name, node):
+                raise ParameterError(unknown_parameter(name, node, f"section '{key}'"))
+
+
+def is_foreign(name: str, node: str) -> bool:
+    """Whether ``name`` is neither a parameter of ``node`` nor one rclpy declares itself."""
+    return (name not in schema(node) and name not in RCLPY_PARAMETERS
+            and not name.startswith("qos_overrides."))
+
+
+def unknown_parameter(name: str, node: str, where: str) -> str:
+    """The one line for a name ``node`` does not have, given ``where`` (a section, ``-p``)."""
+    import difflib
+
+    known = sorted(schema(node))
+    near = difflib.get_close_matches(name, known, n=1)
+    hint = f"; did you mean '{near[0]}'?" if near else f"; known: {', '.join(known)}"
+    return f"parameter '{name}' is not a parameter of {node} ({where}){hint}"
 
 
 def node_help(node: str) -> str:

@@ -190,7 +190,9 @@ class SchemaNode(Node):
             else:
                 self.declare_parameter(name, _to_ros(p, values[name]), _descriptor(p),
                                        ignore_override=True)
-        # Names another node declares usually come from a shared '/**' section: not typos.
+        self._refuse_typos(schema_name or node_name)
+        # What is left unknown came from a '/**' section, shared with other nodes (of other
+        # packages, too): said, not refused.
         known_anywhere = {p.name for ps in config.SCHEMAS.values() for p in ps}
         unknown = sorted(n for n in set(overrides) - known_anywhere - rclpy_own
                          if not n.startswith("qos_overrides."))
@@ -206,6 +208,22 @@ class SchemaNode(Node):
         #: after the nodes before it (wait_for_predecessors).
         self.leaving_with_graph = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _refuse_typos(self, schema_name: str) -> None:
+        """A StartupError for a name this node does not have, given to it by name: in a
+        section of a ``--params-file`` keyed by its name (as ``simulate`` refuses it,
+        :func:`uw_manipulator.schema.check_own_sections`), or by ``-p`` (``name:=v`` or
+        ``node:name:=v``).  rclpy merges every matching section into one set of overrides,
+        so the sections are read again from the process's arguments."""
+        files, given = ros_parameter_arguments(PROCESS_ARGS, self.get_name())
+        try:
+            config.check_own_sections(config.load_yaml(files), schema_name,
+                                      self.get_fully_qualified_name())
+        except (config.ParameterError, OSError) as exc:
+            raise StartupError(str(exc)) from None
+        for name in given:
+            if config.is_foreign(name, schema_name):
+                raise StartupError(config.unknown_parameter(name, schema_name, "-p"))
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {}
@@ -525,6 +543,32 @@ def lower_priority(nice: int) -> None:
             pass
 
 
+#: The command-line arguments of this process's node (``run_node``'s), for what rclpy keeps to
+#: itself: which parameter file sections and ``-p`` names were meant for the node by name.
+PROCESS_ARGS: list[str] = []
+
+
+def ros_parameter_arguments(argv, node: str) -> tuple[list[str], list[str]]:
+    """The ``--params-file`` paths and the names of the ``-p``/``--param`` entries meant for
+    ``node`` (``name:=value``, ``node:name:=value``) in ``--ros-args`` blocks of ``argv``."""
+    files, names_ = [], []
+    inside = False
+    it = iter(argv)
+    for arg in it:
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg == "--params-file":
+            files.append(next(it, ""))
+        elif inside and arg in ("-p", "--param"):
+            target, _, _ = next(it, "").partition(":=")
+            who, sep, param = target.rpartition(":")
+            if not sep or who == node:
+                names_.append(param)
+    return [f for f in files if f], [n for n in names_ if n]
+
+
 def run_node(factory, args=None, name: str | None = None) -> int:
     """The Jazzy init / spin / shutdown idiom, with exit codes.
 
@@ -539,6 +583,7 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         # ImportError and fallen back from): it still stands, and no node is built.
         return 0
     stop = _spin.SignalStop()
+    PROCESS_ARGS[:] = sys.argv if args is None else args
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = loop = None
     code = 0
