@@ -64,7 +64,7 @@ def spin(self, after_round=None):
                       'enabled': gc.isenabled()}), flush=True)
 
 _spin.WaitLoop.spin = spin
-_boot.run('trajectory', ['--ros-args', '-p', 'startup_timeout:=1.0'])
+_boot.run('trajectory', ['--ros-args', '-p', 'lookahead:=4'])
 """
 
 

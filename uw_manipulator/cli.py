@@ -343,9 +343,17 @@ def cmd_shm_clean(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line (INTERFACES.md: errors print one clear line), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="uw-manipulator", description=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    ap = _Parser(prog="uw-manipulator", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                            parser_class=_Parser)
 
     sp = sub.add_parser("simulate", help="closed loop offline, without ROS (same core code)")
     sp.add_argument("--controller", required=True, choices=tuple(CONTROLLERS))
