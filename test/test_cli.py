@@ -153,3 +153,12 @@ def test_the_script_keeps_exit_code_and_output_and_skips_the_teardown_after_rclp
                        timeout=120)
     assert r.returncode == 3, r.stderr
     assert r.stdout == ("last line" if with_rclpy else "last line teardown"), r.stdout
+
+
+@pytest.mark.parametrize("argv", [["run", "--controller", "pid"], ["frobnicate"], ["simulate"]])
+def test_a_usage_error_is_one_line_and_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli_main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1, err
+    assert err.startswith("uw-manipulator") and ": error: " in err and "--help)" in err, err
