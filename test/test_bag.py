@@ -364,8 +364,9 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
     bag = tmp_path / "crash"
     procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=bag)
     rec = procs["recorder"]
-    # flush_period (1 s) puts the chunks on disk: wait until some of them are there.
+    # flush_period (1 s) puts the chunks on disk and rewrites metadata.yaml: wait for one.
     assert wait_until(lambda: (bag / "crash_0.mcap").exists()
+                      and read_metadata(bag)["message_count"] > 100
                       and sum(1 for _ in iter_messages(bag)) > 100, timeout=60), rec.text()
     rec.signal(signal.SIGKILL)
     rec.wait(10)
@@ -376,6 +377,10 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
     assert has_summary(bag) and sum(counts.values()) == n_before
     got = rosbags_read(bag)
     assert {t: len(v) for t, v in got.items()} == {t: c for t, c in counts.items() if c}
+    # A topic without a message yet is in the bag too, with its writer's QoS: its channel was
+    # written at a flush once discovery showed the plant (not only with a first message).
+    assert counts["/plant/finished"] == 0
+    assert offered(bag)["/plant/finished"] == ("transient_local", 1)
 
 
 def offered(bag) -> dict:

@@ -202,13 +202,17 @@ class BagWriter:
                 data=message_definition(msgtype).encode())
         info = TopicInfo(name, msgtype, qos if qos is not None else qos_yaml(), None)
         if not register_later:
-            self._register(info)
+            self.register(info)
         else:
             self._unregistered = True
         self.topics[name] = info
         return info
 
-    def _register(self, info: TopicInfo) -> None:
+    def register(self, info: TopicInfo) -> None:
+        """Write the channel of a topic added with ``register_later``, with ``info.qos`` as it
+        is now (at once, not at its first message: a recorder that knows its writers)."""
+        if info.channel_id is not None:
+            return
         info.channel_id = self._writer.register_channel(
             topic=info.name, message_encoding="cdr", schema_id=self._schemas[info.msgtype],
             metadata={"offered_qos_profiles": info.qos})
@@ -243,7 +247,7 @@ class BagWriter:
         if self._unregistered:
             for e in entries:
                 if e[0].channel_id is None:
-                    self._register(e[0])
+                    self.register(e[0])
             self._unregistered = any(t.channel_id is None for t in self.topics.values())
         times = [e[2] for e in entries]
         lo, hi = min(times), max(times)
@@ -281,7 +285,7 @@ class BagWriter:
         try:
             for info in self.topics.values():    # topics that got no message are listed too
                 if info.channel_id is None:
-                    self._register(info)
+                    self.register(info)
             self._writer.finish()
             self._fh.close()
             self.write_metadata()

@@ -30,12 +30,12 @@ def _qos(offered: str) -> QoSProfile:
     reliable = str(prof.get("reliability", "reliable")).lower() in ("reliable", "1")
     latched = str(prof.get("durability", "volatile")).lower() in ("transient_local", "1")
     # A latched topic keeps what its writer kept for late subscribers (the recorder writes
-    # depth 1; rosbag2 writes 0, unknown), not 1,000 old samples.
+    # depth 1; rosbag2 writes 0, unknown), not 1,000 old samples; others a deep history.
     try:
-        depth = int(prof.get("depth") or 0)
+        kept = int(prof.get("depth") or 0)
     except (TypeError, ValueError):
-        depth = 0
-    depth = depth if depth > 0 else (1 if latched else 1000)
+        kept = 0
+    depth = (kept if kept > 0 else 1) if latched else 1000
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE if reliable
                       else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched

@@ -149,13 +149,11 @@ class RecorderNode(SchemaNode):
     def discover(self, subscribe: bool = True):
         """Subscribe to new topics (unless ``subscribe`` is false: the bag is closing); note
         how many writers each recorded topic has, and their names."""
-        me = (self.get_name(), self.get_namespace())
         for topic, types in self.get_topic_names_and_types():
             known = self.topics.get(topic)
             if known is None and (not subscribe or not self.wanted(topic) or len(types) != 1):
                 continue
-            infos = [i for i in self.get_publishers_info_by_topic(topic)
-                     if (i.node_name, i.node_namespace) != me]
+            infos = self.writers_of(topic)
             if known is not None:
                 known.tracker.writers = max(known.tracker.writers, len(infos))
                 if topic in self._sole_topics:
@@ -176,12 +174,16 @@ class RecorderNode(SchemaNode):
         for a latched topic (what a player should keep for a late subscriber), else ours."""
         return qos_yaml(reliable, latched, 1 if latched else self.values["depth"])
 
-    def offered_now(self, topic: str, guess: str) -> str:
-        """What the writers of ``topic`` other than us offer now (``guess`` when none is
-        known)."""
+    def writers_of(self, topic: str) -> list:
+        """The publishers of ``topic`` that discovery shows, other than this node."""
         me = (self.get_name(), self.get_namespace())
-        infos = [i for i in self.get_publishers_info_by_topic(topic)
-                 if (i.node_name, i.node_namespace) != me]
+        return [i for i in self.get_publishers_info_by_topic(topic)
+                if (i.node_name, i.node_namespace) != me]
+
+    def offered_now(self, topic: str, guess: str, writers=None) -> str:
+        """What the writers of ``topic`` other than us offer (``writers``, else those
+        discovery shows now; ``guess`` when there are none)."""
+        infos = self.writers_of(topic) if writers is None else writers
         return self.offered(*offered_by(infos)) if infos else guess
 
     def subscribe(self, topic: str, msgtype: str, reliable: bool, latched: bool,
@@ -244,8 +246,7 @@ class RecorderNode(SchemaNode):
         now_wall = time.monotonic_ns()
         for entry, data, info in batch:
             if entry.learn_offered:     # its first message: the writers are known now
-                entry.learn_offered = False
-                entry.info.qos = self.offered_now(entry.name, entry.info.qos)
+                self.learn_offered(entry)
             entry.tracker.observe(info["publication_sequence_number"])
             tick = cdr_stamp_ns(data) if entry.is_clock else None
             if tick is not None and tick >= 0:   # a /clock without a valid tick: as others
@@ -310,7 +311,22 @@ class RecorderNode(SchemaNode):
             self.inbox.clear()
         return n
 
+    def learn_offered(self, entry: _Topic, writers=None) -> None:
+        """Give ``entry``'s channel what its writers offer (``writers``, or those discovery
+        shows now) and write it, unless it is written already."""
+        entry.learn_offered = False
+        if entry.info.channel_id is None:
+            entry.info.qos = self.offered_now(entry.name, entry.info.qos, writers)
+            self.writer.register(entry.info)
+
     def flush(self):
+        # A channel still waiting for its first message is written once its writers show,
+        # so that a bag whose recorder is killed later keeps the topic (bag-repair).
+        for entry in self.topics.values():
+            if entry.learn_offered:
+                writers = self.writers_of(entry.name)
+                if writers:
+                    self.learn_offered(entry, writers)
         try:
             self.writer.custom_data.update(self.loss_report())
             self.writer.flush()
@@ -325,10 +341,7 @@ class RecorderNode(SchemaNode):
 
     def others_left(self) -> bool:
         """Whether every publisher of a recorded topic, other than us, has left."""
-        me = (self.get_name(), self.get_namespace())
-        return not any((i.node_name, i.node_namespace) != me
-                       for t in self.topics
-                       for i in self.get_publishers_info_by_topic(t))
+        return not any(self.writers_of(t) for t in self.topics)
 
     def maybe_finish(self):
         timed_out = time.monotonic() - self.finishing_since > self.values["finish_timeout"]
