@@ -283,3 +283,23 @@ class RosProbe:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def rcl_parameters(path, node: str, names, namespace: str = "/") -> dict:
+    """What rcl makes of the parameter file ``path`` for the node ``node`` in ``namespace``:
+    ``name -> value`` for each of ``names`` (rclpy in this process, on its own context)."""
+    import rclpy
+    from rclpy.node import Node
+
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "--params-file", str(path)], context=context)
+    try:
+        probe = Node(node, namespace=namespace, context=context,
+                     allow_undeclared_parameters=True,
+                     automatically_declare_parameters_from_overrides=True)
+        out = {name: probe.get_parameter(name).value for name in names
+               if probe.has_parameter(name)}
+        probe.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    return out

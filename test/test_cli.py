@@ -149,7 +149,7 @@ def test_the_script_keeps_exit_code_and_output_and_skips_the_teardown_after_rclp
             "atexit.register(lambda: print(' teardown', end=''))\n"
             "cli.main = lambda: (print('last line', end=''), 3)[1]\n"
             "cli.entry()\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 3, r.stderr
     assert r.stdout == ("last line" if with_rclpy else "last line teardown"), r.stdout

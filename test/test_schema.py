@@ -18,7 +18,7 @@ PAPER = str(REPO / "config" / "paper.yaml")
     ("/**/trajectory", "/plant", False),
 ])
 def test_section_keys_match_like_rcl(key, fqn, applies):
-    assert schema._matches(key, fqn) is applies
+    assert schema.applies_to(key, fqn) is applies
 
 
 def test_later_sections_win_in_file_order(tmp_path):
@@ -46,7 +46,11 @@ def test_ros_parameter_arguments_finds_files_and_the_names_meant_for_the_node():
     argv = ["plant", "--ros-args", "--params-file", "a.yaml", "-p", "dt:=0.1", "-p",
             "trajectory:lookahead:=2", "--param", "plant:rho:=1e3", "-r", "__ns:=/arm1", "--",
             "-p", "not_ros:=1", "--ros-args", "--params-file", "b.yaml"]
-    assert ros_parameter_arguments(argv, "plant") == (["a.yaml", "b.yaml"], ["dt", "rho"])
+    assert ros_parameter_arguments(argv, "/plant") == (["a.yaml", "b.yaml"], ["dt", "rho"])
+    # `-p node:name:=v` applies as rcl applies a section key: `plant` only at the root.
+    argv = ["--ros-args", "-p", "plant:rho:=1.0", "-p", "/arm1/plant:cd:=1.0", "-p",
+            "/**/plant:cm:=1.0", "-p", "m1:=2.0"]
+    assert ros_parameter_arguments(argv, "/arm1/plant") == ([], ["cd", "cm", "m1"])
 
 
 def test_rclpys_own_parameters_in_a_nodes_section_are_accepted():
@@ -74,49 +78,6 @@ def test_node_help_lists_every_parameter_with_default_and_range():
     assert "runtime" in text          # max_command may change while the node runs
 
 
-#: Plain scalars whose YAML 1.1 reading (PyYAML's) and rcl's differ, and some that agree.
-SCALARS = ["1e3", "1.5e3", "1E-3", "+2e2", "-.5e-2", ".5", "1.", "5", "-0", "012", "08",
-           "0x10", "0X1f", "0x1p3", "1_000", "0b11", "0o17", "1:30", "2026-12-21", "1e",
-           "1e400", "99999999999999999999", ".inf", "-.Inf", "inf", "NaN", "y", "N", "yes",
-           "Off", "TRUE", "tRUE", "yEs", "abc", "'1e3'"]
-
-
-def test_parameter_files_are_typed_as_rcl_types_them(tmp_path):
-    """``simulate``/``sweep``/``tune`` read a parameter file as the nodes do: every scalar of
-    :data:`SCALARS` gets rcl's type and value (rcl parses the same file through rclpy here).
-    With PyYAML's YAML 1.1 typing, ``rho: 1e3`` was the string '1e3', which the command line
-    refused while a node took 1000.0."""
-    import math
-
-    import rclpy
-    from rclpy.node import Node
-
-    path = tmp_path / "scalars.yaml"
-    path.write_text("probe:\n  ros__parameters:\n"
-                    + "".join(f"    p{i}: {text}\n" for i, text in enumerate(SCALARS))
-                    + "    n: 3\n    'on': [1e3, 2.5]\n")
-    context = rclpy.Context()
-    rclpy.init(args=["--ros-args", "--params-file", str(path)], context=context)
-    try:
-        node = Node("probe", context=context, allow_undeclared_parameters=True,
-                    automatically_declare_parameters_from_overrides=True)
-        names = [f"p{i}" for i in range(len(SCALARS))] + ["n", "on"]
-        rcl = {name: node.get_parameter(name).value for name in names}
-        node.destroy_node()
-    finally:
-        rclpy.shutdown(context=context)
-    ours = schema.load_yaml([path]).get("probe")
-    assert sorted(ours) == sorted(rcl)
-    for name, value in rcl.items():
-        mine = ours[name]
-        assert type(mine) is type(value) or (isinstance(value, list) and mine == value), \
-            (name, SCALARS[int(name[1:])] if name[1:].isdigit() else name, mine, value)
-        if isinstance(value, float) and math.isnan(value):
-            assert math.isnan(mine), name
-        else:
-            assert mine == value, (name, mine, value)
-
-
 def test_a_number_in_exponent_form_is_a_number_and_a_quoted_one_names_the_type(tmp_path):
     path = tmp_path / "rho.yaml"
     path.write_text("plant:\n  ros__parameters:\n    rho: 1e3\n    m1: 2.5E0\n")
@@ -126,3 +87,19 @@ def test_a_number_in_exponent_form_is_a_number_and_a_quoted_one_names_the_type(t
     with pytest.raises(schema.ParameterError,
                        match=r"parameter 'rho' = '1e3' is not allowed: expected a double, \[0, "):
         schema.node_params(schema.load_yaml([path]), "plant")
+
+
+def test_nested_namespace_sections_apply_as_rcl_applies_them(tmp_path):
+    """rcl's nested form ``arm1: {plant: {ros__parameters: ...}}`` is the section arm1/plant."""
+    from graphutil import rcl_parameters
+
+    path = tmp_path / "nested.yaml"
+    path.write_text("arm1:\n  plant:\n    ros__parameters:\n      dt: 0.002\n"
+                    "  trajectory:\n    ros__parameters:\n      dt: 0.003\n"
+                    "/**:\n  ros__parameters:\n    rho: 999.0\n")
+    files = schema.load_yaml([path])
+    for ns in ("/arm1", "/"):
+        rcl = rcl_parameters(path, "plant", ["dt", "rho"], namespace=ns)
+        ours = schema.node_params(files, "plant", namespace=ns)
+        assert {k: ours[k] for k in rcl} == rcl, (ns, rcl)
+        assert ("dt" in rcl) is (ns == "/arm1")

@@ -177,3 +177,6 @@ def test_every_shipped_spec_is_valid_and_found_by_its_bare_name(name, tmp_path, 
 def test_a_missing_spec_names_where_it_looked():
     with pytest.raises(S.SpecError, match=r"spec 'nosuch\.yaml' not found .*config/studies/"):
         S.load("nosuch.yaml", "sweep")
+    # A path that is not there is not the shipped spec of the same name.
+    with pytest.raises(S.SpecError, match=r"spec 'no/such/quick\.yaml' not found$"):
+        S.load("no/such/quick.yaml", "sweep")

@@ -30,8 +30,6 @@ def _params_files(names):
 
 
 def cmd_simulate(args) -> int:
-    import numpy as np
-
     from uw_manipulator import config
     from uw_manipulator.metrics import SETTLE_TIME, summarize
     from uw_manipulator.simulator import SimResult, simulate_compiled
@@ -57,7 +55,7 @@ def cmd_simulate(args) -> int:
     wall = time.perf_counter() - t0
     m = summarize(res)
     settled = m["rms_error_settled"]
-    settled = (f"{settled[0]:.4g} / {settled[1]:.4g} rad" if not np.isnan(settled).any()
+    settled = (f"{settled[0]:.4g} / {settled[1]:.4g} rad" if res.t[-1] >= SETTLE_TIME
                else f"n/a (the run ends before t = {SETTLE_TIME:g} s)")
     print(f"{args.controller}: {len(res.t)} steps of {res.meta['dt'] * 1e3:g} ms in {wall:.3f} s; "
           f"RMS error after transient {settled}; peak |tau| {m['peak_torque'][0]:.4g} / "

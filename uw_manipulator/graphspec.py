@@ -13,9 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
-from uw_manipulator import names
+from uw_manipulator import names, rosyaml
 
 
 def graph_nodes(controller: str, record: bool) -> list[tuple[str, str]]:
@@ -37,7 +35,7 @@ def _counts_asked_for(params, namespace: str):
 
     try:
         files = schema.load_yaml(params) if params else None
-    except (OSError, AttributeError, yaml.YAMLError):
+    except (OSError, AttributeError, ValueError):    # ValueError: ParameterError, bad YAML
         files = None
 
     def asked(node: str, name: str) -> int:
@@ -106,8 +104,8 @@ def section_key(node: str) -> str:
 def overlay_yaml(values: dict[str, dict]) -> str:
     """An overlay as the text of a ROS 2 parameter file, keyed ``/**/<node>`` so that it applies
     in a pushed namespace too."""
-    return yaml.safe_dump({section_key(node): {"ros__parameters": params}
-                           for node, params in values.items()}, sort_keys=False)
+    return rosyaml.dump({section_key(node): {"ros__parameters": params}
+                         for node, params in values.items()}, sort_keys=False)
 
 
 def write_overlay(path: Path, values: dict[str, dict]) -> Path:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import yaml
 
-from uw_manipulator import names
+from uw_manipulator import names, rosyaml
 from uw_manipulator.fuzzy import HALF_HEIGHT_SIGMA, PAPER_TABLE, SET_NAMES
 from uw_manipulator.params import PAPER_AREA, ArmParams
 
@@ -25,86 +25,9 @@ class ParameterError(ValueError):
     """A parameter value outside what is allowed; the message names parameter, value, range."""
 
 
-_RCL_TRUE = frozenset("y Y yes Yes YES true True TRUE on On ON".split())
-_RCL_FALSE = frozenset("n N no No NO false False FALSE off Off OFF".split())
-_RCL_INT = re.compile(r"[-+]?(?:0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)\Z")
-_RCL_FLOAT = re.compile(r"[-+]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:e[-+]?[0-9]+)?"
-                        r"|\.?inf(?:inity)?|\.?nan"
-                        r"|0x(?:[0-9a-f]+\.?[0-9a-f]*|\.[0-9a-f]+)(?:p[-+]?[0-9]+)?)\Z",
-                        re.IGNORECASE)
-
-
-def _rcl_int(text: str) -> int | None:
-    """``text`` as ``strtol(text, &end, 0)`` reads all of it (a 64-bit ``long``), else None."""
-    if not _RCL_INT.match(text):
-        return None
-    digits = text.lstrip("+-")
-    base = 16 if digits[:2] in ("0x", "0X") else 8 if len(digits) > 1 and digits[0] == "0" else 10
-    value = int(digits[2:] if base == 16 else digits, base) * (-1 if text[0] == "-" else 1)
-    return value if -2**63 <= value < 2**63 else None      # ERANGE: rcl tries a double
-
-
-def _rcl_float(text: str) -> float | None:
-    """``text`` as ``strtod`` reads all of it without a range error, else None."""
-    if not _RCL_FLOAT.match(text):
-        return None
-    body = text.lstrip("+-").lower()
-    if body.startswith(".") and body[1:] in ("inf", "nan"):     # YAML's spellings, as rcl
-        return float(text.replace(".", "", 1))
-    if body.startswith("0x"):
-        value, mantissa = float.fromhex(text), body[2:].split("p")[0]
-    else:
-        value, mantissa = float(text), body.split("e")[0]
-    if body[:3] not in ("inf", "nan") and (math.isinf(value)
-                                           or (value == 0.0 and mantissa.strip("0.") != "")):
-        return None                      # overflow or underflow: a string to rcl
-    return value
-
-
-class RosYamlLoader(yaml.SafeLoader):
-    """YAML whose plain scalars are typed as rcl's parameter-file parser types them, so that
-    ``simulate``, ``sweep`` and ``tune`` read a file as the nodes do.
-
-    PyYAML follows YAML 1.1, whose floats need a dot and a signed exponent: ``1e3`` and
-    ``1.5e3`` were strings here (and refused) while a node read them as 1000.0 and 1500.0.
-    rcl (probed through rclpy) takes ``y``/``yes``/``true``/``on`` in three spellings and their
-    opposites as booleans; then a scalar that ``strtol`` (base 0: decimal, ``0x`` hex,
-    leading-``0`` octal) reads whole as an integer; then one ``strtod`` reads whole (``1e3``,
-    ``08``, ``inf``, ``0x1p3``) as a double; anything else (``1_000``, ``0b11``, ``1:30``,
-    ``2026-12-21``, ``1e400``) as a string.  Nulls, quoted scalars and merge keys are YAML's;
-    mapping keys are their text (``n:`` and ``on:`` name parameters, as in rcl).
-    """
-
-    def construct_mapping(self, node, deep=False):
-        for key, _ in node.value:
-            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
-                key.tag = "tag:yaml.org,2002:str"
-        return super().construct_mapping(node, deep)
-
-    def resolve(self, kind, value, implicit):
-        if kind is yaml.ScalarNode and implicit[0] and value not in ("", "~", "<<") \
-                and value.lower() != "null":
-            if value in _RCL_TRUE or value in _RCL_FALSE:
-                return "tag:yaml.org,2002:bool"
-            if _rcl_int(value) is not None:
-                return "tag:yaml.org,2002:int"
-            if _rcl_float(value) is not None:
-                return "tag:yaml.org,2002:float"
-            return "tag:yaml.org,2002:str"
-        return super().resolve(kind, value, implicit)
-
-
-RosYamlLoader.add_constructor("tag:yaml.org,2002:bool",
-                              lambda loader, node: loader.construct_scalar(node) in _RCL_TRUE)
-RosYamlLoader.add_constructor("tag:yaml.org,2002:int",
-                              lambda loader, node: _rcl_int(loader.construct_scalar(node)))
-RosYamlLoader.add_constructor("tag:yaml.org,2002:float",
-                              lambda loader, node: _rcl_float(loader.construct_scalar(node)))
-
-
-def load_ros_yaml(stream):
-    """``yaml.safe_load`` with scalars typed as in a ROS parameter file (:class:`RosYamlLoader`)."""
-    return yaml.load(stream, Loader=RosYamlLoader)   # noqa: S506 - a SafeLoader subclass
+def _a(kind: str) -> str:
+    """``kind`` with its indefinite article: "a double", "an int"."""
+    return f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}"
 
 
 @dataclass(frozen=True)
@@ -157,7 +80,7 @@ class Param:
         if self.multiple_of is not None:
             parts.append(f"a multiple of {self.multiple_of} values")
         if not parts:
-            parts.append(f"a {self.kind}")
+            parts.append(_a(self.kind))
         return "; ".join(parts) + (f" ({self.unit})" if self.unit else "")
 
     def check(self, value):
@@ -166,8 +89,8 @@ class Param:
 
         def fail(wrong_type: bool = False):
             allowed = self.allowed()
-            if wrong_type and not allowed.startswith(f"a {kind}"):
-                allowed = f"a {kind}, {allowed}"     # '1e3' in quotes is in range, not a double
+            if wrong_type and not allowed.startswith(_a(kind)):
+                allowed = f"{_a(kind)}, {allowed}"   # '1e3' in quotes is in range, not a double
             raise ParameterError(f"parameter '{self.name}' = {value!r} is not allowed: "
                                  f"expected {allowed}")
         if kind == "bool":
@@ -474,7 +397,7 @@ def fully_qualified(node: str, namespace: str = "/") -> str:
     return f"/{ns}/{node}" if ns else f"/{node}"
 
 
-def _matches(pattern: str, node_fqn: str) -> bool:
+def applies_to(pattern: str, node_fqn: str) -> bool:
     """Whether the parameter-file key ``pattern`` applies to the node ``node_fqn``, as rcl
     decides: a key without a leading '/' is absolute all the same; ``*`` stands for one name
     token, ``**`` for any number (``/**`` matches every node, ``/**/plant`` every node named
@@ -519,15 +442,32 @@ def load_yaml(paths) -> ParamFiles:
     (``nominal: {drag: false}`` -> ``nominal.drag``)."""
     sections = ParamFiles()
     for path in paths:
-        with open(path) as fh:
-            doc = load_ros_yaml(fh) or {}
+        try:
+            with open(path) as fh:
+                doc = rosyaml.load(fh) or {}
+        except (yaml.YAMLError, ValueError) as exc:     # ValueError: not UTF-8
+            raise ParameterError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") \
+                from None
         if not isinstance(doc, dict):
             raise ParameterError(f"{path}: not a ROS parameter file (top level is not a map)")
-        for key, body in doc.items():
-            if not isinstance(body, dict) or "ros__parameters" not in body:
-                raise ParameterError(f"{path}: section '{key}' has no ros__parameters")
-            sections.append((str(key), _flatten(body["ros__parameters"] or {})))
+        _sections(doc, "", path, sections)
     return sections
+
+
+def _sections(doc: dict, prefix: str, path, out: ParamFiles) -> None:
+    """The sections of a parameter file's map, nested namespaces too (rcl's ``arm1: {plant:
+    {ros__parameters: ...}}`` is the section ``arm1/plant``)."""
+    for key, body in doc.items():
+        name = f"{prefix}/{key}" if prefix else str(key)
+        if isinstance(body, dict) and "ros__parameters" in body:
+            params = body["ros__parameters"] or {}
+            if not isinstance(params, dict):
+                raise ParameterError(f"{path}: section '{name}': ros__parameters is not a map")
+            out.append((name, _flatten(params)))
+        elif isinstance(body, dict) and body:
+            _sections(body, name, path, out)
+        else:
+            raise ParameterError(f"{path}: section '{name}' has no ros__parameters")
 
 
 def node_params(files, node: str, overrides: dict | None = None, strict: bool = True,
@@ -545,7 +485,7 @@ def node_params(files, node: str, overrides: dict | None = None, strict: bool = 
         check_own_sections(files, node, fqn)
     values = {name: p.default for name, p in spec.items()}
     for key, body in files.items():
-        if _matches(key, fqn):
+        if applies_to(key, fqn):
             values.update((name, v) for name, v in body.items() if name in spec)
     values.update(overrides or {})
     return {name: spec[name].check(v) for name, v in values.items()}
@@ -563,7 +503,7 @@ def check_own_sections(files, node: str, fqn: str) -> None:
     may hold parameters of other nodes, even of other packages, and are not checked."""
     name_of = fqn.rsplit("/", 1)[-1]
     for key, body in files.items():
-        if not _matches(key, fqn) or key.strip().rstrip("/").split("/")[-1] != name_of:
+        if not applies_to(key, fqn) or key.strip().rstrip("/").split("/")[-1] != name_of:
             continue
         for name in body:
             if is_foreign(name, node):

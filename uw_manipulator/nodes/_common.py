@@ -193,9 +193,8 @@ class SchemaNode(Node):
         self._refuse_typos(schema_name or node_name)
         # What is left unknown came from a '/**' section, shared with other nodes (of other
         # packages, too): said, not refused.
-        known_anywhere = {p.name for ps in config.SCHEMAS.values() for p in ps}
-        unknown = sorted(n for n in set(overrides) - known_anywhere - rclpy_own
-                         if not n.startswith("qos_overrides."))
+        unknown = sorted(n for n in set(overrides) - rclpy_own
+                         if all(config.is_foreign(n, other) for other in config.SCHEMAS))
         if unknown:
             self.get_logger().warning(f"ignoring parameters this node does not have: "
                                       f"{', '.join(unknown)}")
@@ -215,12 +214,17 @@ class SchemaNode(Node):
         :func:`uw_manipulator.schema.check_own_sections`), or by ``-p`` (``name:=v`` or
         ``node:name:=v``).  rclpy merges every matching section into one set of overrides,
         so the sections are read again from the process's arguments."""
-        files, given = ros_parameter_arguments(PROCESS_ARGS, self.get_name())
-        try:
-            config.check_own_sections(config.load_yaml(files), schema_name,
-                                      self.get_fully_qualified_name())
-        except (config.ParameterError, OSError) as exc:
-            raise StartupError(str(exc)) from None
+        fqn = self.get_fully_qualified_name()
+        files, given = ros_parameter_arguments(PROCESS_ARGS, fqn)
+        for path in files:
+            try:
+                sections = config.load_yaml([path])
+            except (config.ParameterError, OSError):
+                continue            # rcl read it (or said why): nothing more to learn here
+            try:
+                config.check_own_sections(sections, schema_name, fqn)
+            except config.ParameterError as exc:
+                raise StartupError(str(exc)) from None
         for name in given:
             if config.is_foreign(name, schema_name):
                 raise StartupError(config.unknown_parameter(name, schema_name, "-p"))
@@ -548,9 +552,10 @@ def lower_priority(nice: int) -> None:
 PROCESS_ARGS: list[str] = []
 
 
-def ros_parameter_arguments(argv, node: str) -> tuple[list[str], list[str]]:
+def ros_parameter_arguments(argv, fqn: str) -> tuple[list[str], list[str]]:
     """The ``--params-file`` paths and the names of the ``-p``/``--param`` entries meant for
-    ``node`` (``name:=value``, ``node:name:=value``) in ``--ros-args`` blocks of ``argv``."""
+    the node ``fqn`` (``name:=value``, or ``node:name:=value`` whose ``node`` rcl applies to
+    it, as a file's section key) in ``--ros-args`` blocks of ``argv``."""
     files, names_ = [], []
     inside = False
     it = iter(argv)
@@ -564,7 +569,7 @@ def ros_parameter_arguments(argv, node: str) -> tuple[list[str], list[str]]:
         elif inside and arg in ("-p", "--param"):
             target, _, _ = next(it, "").partition(":=")
             who, sep, param = target.rpartition(":")
-            if not sep or who == node:
+            if not sep or config.applies_to(who, fqn):
                 names_.append(param)
     return [f for f in files if f], [n for n in names_ if n]
 

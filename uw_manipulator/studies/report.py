@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uw_manipulator import rosyaml
 from uw_manipulator.metrics import METRIC_LABELS
 from uw_manipulator.studies import runner, sampling, table
 from uw_manipulator.studies.spec import Spec
@@ -200,7 +201,6 @@ def _heatmaps(cols, spec, rep: Path) -> str | None:
 
 def worst_runs(cols, spec, rep: Path) -> list[dict]:
     """The :data:`WORST` worst runs per controller, each with a params file that reruns it."""
-    import yaml
 
     samples = {s.index: s for s in sampling.draw(spec.vary, spec.seed, spec.samples)}
     head = headline(cols)
@@ -213,8 +213,8 @@ def worst_runs(cols, spec, rep: Path) -> list[dict]:
             rid, sample = int(cols["run_id"][i]), int(cols["sample"][i])
             values = runner.node_values(spec.files, samples[sample].overrides(), c)
             path = rep / "worst" / f"run_{rid}.yaml"
-            path.write_text(yaml.safe_dump(runner.params_document(values, spec.duration),
-                                           sort_keys=False))
+            path.write_text(rosyaml.dump(runner.params_document(values, spec.duration),
+                                         sort_keys=False))
             out.append({"run_id": rid, "controller": c, "sample": sample,
                         "status": cols["status"][i], "rms_error_settled_worse": float(head[i]),
                         "values": samples[sample].values, "params": f"worst/{path.name}",

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from uw_manipulator import schema
+from uw_manipulator import rosyaml, schema
 from uw_manipulator.metrics import METRIC_LABELS
 from uw_manipulator.names import CONTROLLERS, PLANT, TRAJECTORY
 
@@ -227,7 +227,7 @@ def parse(text: str, path: Path, kind: str) -> Spec:
     from uw_manipulator.paths import config_file
 
     try:
-        doc = schema.load_ros_yaml(text)     # numbers as in the base parameter files
+        doc = rosyaml.load(text)     # numbers typed as in the base parameter files
     except yaml.YAMLError as exc:
         raise SpecError(f"spec: not valid YAML ({' '.join(str(exc).split())})") from None
     if not isinstance(doc, dict):
