@@ -54,7 +54,7 @@ def _rcl_float(text: str) -> float | None:
     return value
 
 
-class RosYamlLoader(yaml.SafeLoader):
+class RosYamlLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):   # libyaml parses
     """YAML whose plain scalars are typed as rcl's parameter-file parser types them, so that
     ``simulate``, ``sweep`` and ``tune`` read a file as the nodes do.
 
