@@ -40,19 +40,6 @@ def test_the_shipped_files_serve_a_namespaced_graph():
         assert fsmc["epsilon"] == [1000.0, 750.0]
 
 
-def test_ros_parameter_arguments_finds_files_and_the_names_meant_for_the_node():
-    from uw_manipulator.nodes._common import ros_parameter_arguments
-
-    argv = ["plant", "--ros-args", "--params-file", "a.yaml", "-p", "dt:=0.1", "-p",
-            "trajectory:lookahead:=2", "--param", "plant:rho:=1e3", "-r", "__ns:=/arm1", "--",
-            "-p", "not_ros:=1", "--ros-args", "--params-file", "b.yaml"]
-    assert ros_parameter_arguments(argv, "/plant") == (["a.yaml", "b.yaml"], ["dt", "rho"])
-    # `-p node:name:=v` applies as rcl applies a section key: `plant` only at the root.
-    argv = ["--ros-args", "-p", "plant:rho:=1.0", "-p", "/arm1/plant:cd:=1.0", "-p",
-            "/**/plant:cm:=1.0", "-p", "m1:=2.0"]
-    assert ros_parameter_arguments(argv, "/arm1/plant") == ([], ["cd", "cm", "m1"])
-
-
 def test_rclpys_own_parameters_in_a_nodes_section_are_accepted():
     """A reloaded `ros2 param dump` holds rclpy's own parameters in the node's section."""
     files = schema.ParamFiles([("/plant", {"duration": 0.0, "use_sim_time": False,

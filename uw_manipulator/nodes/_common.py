@@ -50,6 +50,9 @@ ACK_TIMEOUT_S = 8.0
 #: ... and at least this long, even when asked to stop waiting (a live subscriber's last
 #: acknowledgement is a heartbeat away, 100 ms).
 ACK_MIN_S = 0.2
+#: A teardown (departure order, clean-up, acknowledgements) longer than this says where its
+#: time went, on stdout (wall s).
+SLOW_TEARDOWN_S = 1.0
 #: How often controllers and trajectory check that their input has a single source (wall s),
 #: and how long a second source is tolerated once the node runs (wall s).
 SOURCE_CHECK_S = 0.1
@@ -627,6 +630,18 @@ def run_node(factory, args=None, name: str | None = None) -> int:
     return code
 
 
+def slow_teardown(name: str, phases, limit: float = SLOW_TEARDOWN_S) -> str | None:
+    """A line saying where a teardown longer than ``limit`` s went, else None: ``phases`` are
+    ``(what, start)`` in order, the last one's start being the end (monotonic s).  A rare slow
+    stop (3.6 s once in a soak of 50, the eighth session's too) is told that way."""
+    total = phases[-1][1] - phases[0][1]
+    if total <= limit:
+        return None
+    return (f"[{name}] teardown took {total:.2f} s: "
+            + ", ".join(f"{what} {t1 - t0:.2f} s"
+                        for (what, t0), (_, t1) in zip(phases, phases[1:])))
+
+
 def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop,
               signalled: bool) -> int:
     """The nodes before us gone, clean-up, acknowledgements (services answered all along), then
@@ -640,17 +655,24 @@ def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop,
 
     def insisted() -> bool:
         return stop.count > asked
+    phases = [("predecessors", time.monotonic())]
     if node.leaving_with_graph:
         node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve, insisted)
     elif signalled:
         node.wait_for_predecessors(PREDECESSOR_TIMEOUT_S, serve, insisted,
                                    grace=SIGNALLED_GRACE_S)
+    phases.append(("clean-up", time.monotonic()))
     try:
         node.on_shutdown()
     except Exception as exc:  # a failing clean-up must not hide the exit status
         print(f"[{node.get_name()}] error during shutdown: {exc}", file=sys.stderr, flush=True)
         code = code or 1
+    phases.append(("acknowledgements", time.monotonic()))
     missing = node.wait_for_acks(ACK_TIMEOUT_S, serve, insisted)
+    phases.append(("", time.monotonic()))
+    slow = slow_teardown(node.get_name(), phases)
+    if slow:
+        print(slow, flush=True)
     if missing:
         why = "asked to stop meanwhile" if insisted() else f"within {ACK_TIMEOUT_S:g} s"
         print(f"[{node.get_name()}] not acknowledged by every subscriber ({why}): "

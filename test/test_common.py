@@ -1,0 +1,23 @@
+"""uw_manipulator.nodes._common: what the node base reads of its arguments and reports of its
+teardown (the nodes themselves are tested as processes in test_graph and test_wire)."""
+
+from uw_manipulator.nodes._common import ros_parameter_arguments, slow_teardown
+
+
+def test_ros_parameter_arguments_finds_files_and_the_names_meant_for_the_node():
+    argv = ["plant", "--ros-args", "--params-file", "a.yaml", "-p", "dt:=0.1", "-p",
+            "trajectory:lookahead:=2", "--param", "plant:rho:=1e3", "-r", "__ns:=/arm1", "--",
+            "-p", "not_ros:=1", "--ros-args", "--params-file", "b.yaml"]
+    assert ros_parameter_arguments(argv, "/plant") == (["a.yaml", "b.yaml"], ["dt", "rho"])
+    # `-p node:name:=v` applies as rcl applies a section key: `plant` only at the root.
+    argv = ["--ros-args", "-p", "plant:rho:=1.0", "-p", "/arm1/plant:cd:=1.0", "-p",
+            "/**/plant:cm:=1.0", "-p", "m1:=2.0"]
+    assert ros_parameter_arguments(argv, "/arm1/plant") == ([], ["cd", "cm", "m1"])
+
+
+def test_a_slow_teardown_says_where_its_time_went():
+    phases = [("predecessors", 10.0), ("clean-up", 10.1), ("acknowledgements", 10.15),
+              ("", 13.75)]
+    assert slow_teardown("plant", phases) == ("[plant] teardown took 3.75 s: predecessors "
+                                              "0.10 s, clean-up 0.05 s, acknowledgements 3.60 s")
+    assert slow_teardown("plant", phases[:3] + [("", 10.9)]) is None
