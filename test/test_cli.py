@@ -71,6 +71,18 @@ def test_a_bad_duration_is_refused_before_a_graph_starts(tmp_path, capsys, comma
     assert not (tmp_path / "out").exists() and out == "", out
 
 
+def test_run_checks_every_nodes_parameters_before_a_graph_starts(tmp_path, capsys):
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/**/fsmc_controller:\n  ros__parameters:\n    epsilom: [1.0, 2.0]\n")
+    code = cli_main(["run", "--controller", "fsmc", "--no-bag", "--params", PAPER, "--params",
+                     str(typo), "--log-dir", str(tmp_path / "logs")])
+    err = capsys.readouterr().err
+    assert code == 1 and err == (
+        "uw-manipulator run: error: parameter 'epsilom' is not a parameter of fsmc_controller "
+        "(section '/**/fsmc_controller'); did you mean 'epsilon'?\n"), err
+    assert not (tmp_path / "logs").exists()
+
+
 def test_report_workers_are_checked_before_the_bags_are_read(tmp_path):
     r = cli("report", str(tmp_path / "no-such-bag"), "--workers", "0")
     assert r.returncode == 1

@@ -140,12 +140,16 @@ def cmd_run(args) -> int:
     import tempfile
     from pathlib import Path
 
-    from uw_manipulator import schema
+    from uw_manipulator import graphspec, schema
     from uw_manipulator.launcher import run_graph
 
     files = _params_files(args.params)
-    # --duration checked as the plant will check it, before anything starts.
-    plant_p = schema.node_params(schema.load_yaml(files), "plant",
+    sections = schema.load_yaml(files)
+    # Every node's parameters (and --duration) checked as the nodes will check them, before
+    # anything starts: one line instead of a failed graph.
+    for node, _ in graphspec.graph_nodes(args.controller, record=not args.no_bag):
+        schema.node_params(sections, node)
+    plant_p = schema.node_params(sections, "plant",
                                  None if args.duration is None else {"duration": args.duration})
     duration = plant_p["duration"]
     if args.no_bag and args.bag:
