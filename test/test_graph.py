@@ -428,12 +428,22 @@ def test_realtime_mode_runs_and_reports(graph, tmp_path):
 
 
 def test_run_reports_failing_node(graph, tmp_path):
+    """A node that fails at start ends the run naming it, with its error line.  (A value the
+    schema refuses no longer gets that far: `run` checks every node's parameters first, so
+    this one passes the schema and is refused by the controller's own construction.)"""
     bad = tmp_path / "bad.yaml"
-    bad.write_text("fsmc_controller:\n  ros__parameters:\n    kd: [0.0, 5.0]\n")
+    bad.write_text("fsmc_controller:\n  ros__parameters:\n    fuzzy:\n      lookup_points: 2\n")
     r = graph.cli("run", "--controller", "fsmc", "--no-bag", "--params", PAPER, "--params",
                   str(bad), "--duration", "1")
     assert r.returncode == 1
-    assert "fsmc_controller failed (exit 1)" in r.stderr and "'kd' = [0.0, 5.0]" in r.stderr
+    assert "fsmc_controller failed (exit 1)" in r.stderr, r.stderr
+    assert "'fuzzy.lookup_points' = 2 is not allowed" in r.stderr, r.stderr
+    bad.write_text("fsmc_controller:\n  ros__parameters:\n    kd: [0.0, 5.0]\n")
+    r = graph.cli("run", "--controller", "fsmc", "--no-bag", "--params", PAPER, "--params",
+                  str(bad), "--duration", "1")
+    assert r.returncode == 1 and r.stderr == (
+        "uw-manipulator run: error: parameter 'kd' = [0.0, 5.0] is not allowed: expected "
+        "(0, 1e+09]; exactly 2 values\n"), r.stderr
 
 
 def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_path):
