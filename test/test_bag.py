@@ -452,6 +452,28 @@ def test_record_replay_record_gives_the_same_messages(graph, recorded, tmp_path)
     np.testing.assert_array_equal(read_run(again).q, read_run(recorded).q)
 
 
+def test_a_replay_of_some_topics_still_publishes_the_bags_clock(graph, recorded, tmp_path):
+    """`replay --topics /joint_states`: the states and the bag's /clock (their sim time; a
+    replay of some topics had published no /clock at all); an unknown topic is one line."""
+    again = tmp_path / "some"
+    rec = graph.node("recorder", "-p", f"bag:={again}", "-p", "discovery_period:=0.0",
+                     "-p", "stop_with_plant:=false", "-p",
+                     "subscribe_at_start:=['/clock=rosgraph_msgs/msg/Clock',"
+                     "'/joint_states=sensor_msgs/msg/JointState']")
+    r = graph.cli("replay", str(recorded), "--topics", "/joint_states", "--rate", "8",
+                  "--wait-for-subscribers", "1")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rec.signal(signal.SIGINT)
+    assert rec.wait(30) == 0
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in read_metadata(again)["topics_with_message_count"]}
+    n = len(read_run(recorded).t)
+    assert counts["/joint_states"] == n and counts["/clock"] >= n, counts
+    r = graph.cli("replay", str(recorded), "--topics", "/nosuch")
+    assert r.returncode == 1 and "error: not in " in r.stderr and "/nosuch (its topics:" \
+        in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_report_from_bags(recorded, tmp_path):
     from uw_manipulator.report import load_bags, make_report
     out = tmp_path / "rep"
@@ -460,7 +482,9 @@ def test_report_from_bags(recorded, tmp_path):
                  "fuzzy_membership.png", "fuzzy_surface.png", "runs_angles.png",
                  "runs_errors.png", "runs_torques.png", "runs_surface.png"):
         assert (out / name).stat().st_size > 100, name
-    saved = json.loads((out / "metrics.json").read_text())
+    def no_nan(constant):
+        raise AssertionError(f"metrics.json holds {constant}, which JSON does not have")
+    saved = json.loads((out / "metrics.json").read_text(), parse_constant=no_nan)
     np.testing.assert_allclose(saved["bag"]["rms_error"],
                                summarize(read_run(recorded))["rms_error"], rtol=1e-12)
     assert metrics["bag"]["peak_torque"][0] > 0

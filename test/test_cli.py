@@ -83,6 +83,12 @@ def test_run_checks_every_nodes_parameters_before_a_graph_starts(tmp_path, capsy
     assert not (tmp_path / "logs").exists()
 
 
+def test_a_params_file_that_is_a_directory_is_one_line(tmp_path, capsys):
+    assert cli_main(["simulate", "--controller", "smc", "--params", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Is a directory" in err, err
+
+
 def test_report_workers_are_checked_before_the_bags_are_read(tmp_path):
     r = cli("report", str(tmp_path / "no-such-bag"), "--workers", "0")
     assert r.returncode == 1

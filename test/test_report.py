@@ -214,3 +214,18 @@ def test_page_in_headless_chromium(report):
     for src, complete, width in page["images"]:
         assert complete and width > 0, src
     assert (out / "index.png").stat().st_size > 10_000
+
+
+def test_metrics_json_has_null_where_a_metric_does_not_exist():
+    """JSON has no NaN: a run that never converged has a null convergence time (strict
+    parsers, JavaScript's JSON.parse among them, refused the file)."""
+    import json
+    import math
+
+    from uw_manipulator.report import _finite_or_null
+
+    metrics = {"run": {"convergence_time": [math.nan, 1.5], "peak": [math.inf, 2.0],
+                       "dt": 0.001, "steps": 3}}
+    text = json.dumps(_finite_or_null(metrics), allow_nan=False)
+    assert json.loads(text) == {"run": {"convergence_time": [None, 1.5], "peak": [None, 2.0],
+                                        "dt": 0.001, "steps": 3}}

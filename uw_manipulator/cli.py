@@ -523,7 +523,8 @@ def _main(argv: list[str]) -> int:
 
     try:
         return args.func(args)
-    except (CliError, ParameterError, ValueError, FileNotFoundError, BagError) as exc:
+    except (CliError, ParameterError, ValueError, OSError, BagError) as exc:
+        # OSError: a --params that is a directory, a file we may not read, a full disk.
         print(f"uw-manipulator {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import html
 import json
+import math
 import multiprocessing
 import os
 import signal
@@ -187,6 +188,18 @@ def _draw(jobs: list, workers: int):
         pool.join()
 
 
+def _finite_or_null(obj):
+    """``obj`` with every NaN or infinity as None: JSON has no NaN (a metric that does not
+    exist, such as the convergence time of a run that never converged, is ``null``)."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
                 progress=print, workers: int | None = None) -> dict:
     """Write PNG figures, ``metrics.md``, ``metrics.json`` and ``index.html`` into ``out``.
@@ -212,7 +225,8 @@ def make_report(runs: dict, out: Path, animate: bool = True, arm=(0.4, 0.4),
     t0 = time.perf_counter()
     groups = group_runs(runs)
     metrics = {name: summarize(r) for name, r in runs.items()}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    (out / "metrics.json").write_text(json.dumps(_finite_or_null(metrics), indent=1,
+                                                 allow_nan=False))
     progress(f"report: metrics of {len(runs)} runs ({time.perf_counter() - t0:.1f} s)")
     md = ["# Metrics\n"]
     tables = {}

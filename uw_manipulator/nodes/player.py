@@ -56,10 +56,18 @@ class PlayerNode(SchemaNode):
         except (BagError, OSError) as exc:
             raise StartupError(str(exc)) from None
         wanted = {t for t in v["topics"] if t}
+        missing = sorted(wanted - {t for t, _, _ in chans})
+        if missing:
+            raise StartupError(f"not in {self.file.name}: {', '.join(missing)} (its topics: "
+                               f"{', '.join(sorted(t for t, _, _ in chans))})")
         self.pubs = {}
         for topic, msgtype, offered in chans:
-            if (wanted and topic not in wanted) or (topic == CLOCK_TOPIC and
-                                                     not v["publish_clock"]):
+            # The bag's /clock is the sim time of whatever is played: published with
+            # publish_clock whether or not `topics` names it.
+            if topic == CLOCK_TOPIC:
+                if not v["publish_clock"] and topic not in wanted:
+                    continue
+            elif wanted and topic not in wanted:
                 continue
             pkg, _, name = msgtype.partition("/msg/")
             try:
@@ -68,6 +76,8 @@ class PlayerNode(SchemaNode):
                 self.get_logger().warning(f"skipping {topic}: type {msgtype} not installed")
                 continue
             self.pubs[topic] = self.create_publisher(cls, topic, _qos(offered))
+        # What wait_for_subscribers waits on: the topics asked for (/clock only if asked).
+        self.awaited = [p for t, p in self.pubs.items() if not wanted or t in wanted]
         self.has_clock = any(t == CLOCK_TOPIC for t, _, _ in chans)
         if v["publish_clock"] and not self.has_clock:
             self.pubs[CLOCK_TOPIC] = self.create_publisher(Clock, CLOCK_TOPIC, 10)
@@ -86,7 +96,7 @@ class PlayerNode(SchemaNode):
             return False
         need = v["wait_for_subscribers"]
         if need and waited < v["startup_timeout"]:
-            return all(p.get_subscription_count() >= need for p in self.pubs.values())
+            return all(p.get_subscription_count() >= need for p in self.awaited)
         return True
 
     def start_pass(self):
