@@ -682,6 +682,11 @@ def test_a_plant_waiting_for_a_recorder_steps_once_its_outputs_have_matched_it(g
     for topic, kind in (("/clock", Clock), ("/plant/torque_breakdown", Float64MultiArray),
                         ("/plant/markers", MarkerArray)):
         node.create_subscription(kind, topic, lambda m: None, DATA_QOS)
+    # Nor before it hears the recorder's ~/recorded (the back-pressure's source): a recorder
+    # frozen early was otherwise never waited for (a 1-in-4 failure of the lag test).
+    probe.spin_until(lambda: bool(probe.received["/joint_states"]), 2.0)
+    assert probe.received["/joint_states"] == [], "stepped before hearing the recorder"
+    node.create_publisher(Clock, "/recorder/recorded", LATCHED_QOS)
     probe.wait_for_messages("/joint_states", JointState, 1)
     plant.signal(signal.SIGINT)
     assert plant.wait(60) == 0, plant.text()

@@ -137,13 +137,14 @@ class PlantNode(SchemaNode):
         self.hold_reported = False
         self.holds = 0                  # states held for the recorder, and for how long (s)
         self.held_s = 0.0
+        self.recorded_subs = []
         if self.max_lag_ns is not None:
             for flag in recorder_flags:
                 topic = names.beside(flag, names.RECORDED)
                 self.recorded_ns[topic] = -1
-                self.create_subscription(Clock, topic,
-                                         lambda m, t=topic: self.on_recorded(t, m),
-                                         LATCHED_QOS, raw=True)
+                self.recorded_subs.append(self.create_subscription(
+                    Clock, topic, lambda m, t=topic: self.on_recorded(t, m), LATCHED_QOS,
+                    raw=True))
         for topic in self.pending_ready:
             self.create_subscription(Bool, topic, lambda m, t=topic: self.on_ready(t, m),
                                      LATCHED_QOS)
@@ -196,7 +197,14 @@ class PlantNode(SchemaNode):
                 and self.reaches_graph(self.state_pub)
                 and self.reaches_graph(self.breakdown_pub, self.recorders)
                 and self.reaches_graph(self.marker_pub, self.recorders)
-                and (not self.lockstep or not self.deaf_sources()))
+                and (not self.lockstep or not self.deaf_sources())
+                # Matched to each recorder's ~/recorded before the first step: a recorder that
+                # stalls early (a test froze one) must still be heard from to hold the plant.
+                and not self.unheard_recorders())
+
+    def unheard_recorders(self) -> list[str]:
+        """The ``~/recorded`` topics of awaited recorders our subscription has no writer on."""
+        return [s.topic_name for s in self.recorded_subs if s.get_publisher_count() < 1]
 
     def short_of_subscribers(self) -> list[str]:
         """The publishers with fewer subscriptions than their parameter asks for before the
@@ -371,6 +379,7 @@ class PlantNode(SchemaNode):
         if self.pending_ready:
             parts.append(f"not ready: {', '.join(sorted(self.pending_ready))}")
         parts += self.short_of_subscribers()
+        parts += [f"no recorder publishes on {t}" for t in self.unheard_recorders()]
         if self.lockstep:
             parts += self.deaf_sources()
         matched, needed = self.clock_reaches()
