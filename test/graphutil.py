@@ -176,11 +176,13 @@ class GraphHarness:
         self.procs.append(proc)
         return proc
 
-    def cli(self, *args: str, timeout: float = 300, cwd=None) -> subprocess.CompletedProcess:
-        """``uw-manipulator ARGS`` in its own session, killed with its group on timeout."""
+    def cli(self, *args: str, timeout: float = 300, cwd=None,
+            env: dict | None = None) -> subprocess.CompletedProcess:
+        """``uw-manipulator ARGS`` in its own session, killed with its group on timeout;
+        ``env`` adds to the harness's environment."""
         p = subprocess.Popen([*CLI, *args],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=self.env, start_new_session=True, cwd=cwd)
+                             env={**self.env, **(env or {})}, start_new_session=True, cwd=cwd)
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:

@@ -538,10 +538,8 @@ def test_sigterm_stops_run_and_its_graph(graph, tmp_path):
 def test_a_run_without_bag_or_log_dir_leaves_no_logs_behind_unless_it_fails(graph, tmp_path):
     """Its node logs go to a temporary directory, removed once the run has ended well (each
     such run had left a /tmp/uw-run-* behind)."""
-    env = {**graph.env, "TMPDIR": str(tmp_path)}
-    r = subprocess.run([*CLI, "run", "--controller", "smc",
-                        "--no-bag", "--params", PAPER, "--duration", "0.1"], env=env,
-                       capture_output=True, text=True, timeout=120, start_new_session=True)
+    r = graph.cli("run", "--controller", "smc", "--no-bag", "--params", PAPER, "--duration",
+                  "0.1", env={"TMPDIR": str(tmp_path)})
     assert r.returncode == 0, r.stdout + r.stderr
     assert "finished: 100 steps" in r.stdout and "logs in" not in r.stdout, r.stdout
     assert not list(tmp_path.glob("uw-run-*")), list(tmp_path.iterdir())

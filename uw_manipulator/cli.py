@@ -147,10 +147,10 @@ def cmd_run(args) -> int:
     sections = schema.load_yaml(files)
     # Every node's parameters (and --duration) checked as the nodes will check them, before
     # anything starts: one line instead of a failed graph.
-    for node, _ in graphspec.graph_nodes(args.controller, record=not args.no_bag):
-        schema.node_params(sections, node)
-    plant_p = schema.node_params(sections, "plant",
-                                 None if args.duration is None else {"duration": args.duration})
+    given = {} if args.duration is None else {"plant": {"duration": args.duration}}
+    checked = {node: schema.node_params(sections, node, given.get(node))
+               for node, _ in graphspec.graph_nodes(args.controller, record=not args.no_bag)}
+    plant_p = checked["plant"]
     duration = plant_p["duration"]
     if args.no_bag and args.bag:
         raise CliError("--bag and --no-bag exclude each other")

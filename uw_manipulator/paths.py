@@ -23,9 +23,9 @@ def config_file(name: str, folder: str = "config", what: str = "parameter file")
     """A file given by path, or a preset under ``folder`` (``config/``, or ``config/studies/``
     for study specs) of the installed or source package."""
     p = Path(name)
-    if p.exists() or p.name != name:      # a path that is not there is not a preset's name
-        if p.exists():
-            return p
+    if p.exists():
+        return p
+    if p.name != name:                    # a path that is not there is not a preset's name
         raise FileNotFoundError(f"{what} {name!r} not found")
     for d in share_dirs():
         cand = d / folder / p.name

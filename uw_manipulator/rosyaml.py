@@ -100,6 +100,11 @@ RosYamlLoader.add_constructor("tag:yaml.org,2002:float",
                               lambda loader, node: _rcl_float(loader.construct_scalar(node)))
 
 
+def error_line(exc: Exception) -> str:
+    """A YAML error (or a file that is not text) as the one line our errors print."""
+    return f"not valid YAML ({' '.join(str(exc).split())})"
+
+
 def load(stream):
     """``yaml.safe_load`` with scalars typed as in a ROS parameter file (:class:`RosYamlLoader`)."""
     return yaml.load(stream, Loader=RosYamlLoader)   # noqa: S506 - a SafeLoader subclass

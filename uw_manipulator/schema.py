@@ -446,8 +446,7 @@ def load_yaml(paths) -> ParamFiles:
             with open(path) as fh:
                 doc = rosyaml.load(fh) or {}
         except (yaml.YAMLError, ValueError) as exc:     # ValueError: not UTF-8
-            raise ParameterError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") \
-                from None
+            raise ParameterError(f"{path}: {rosyaml.error_line(exc)}") from None
         if not isinstance(doc, dict):
             raise ParameterError(f"{path}: not a ROS parameter file (top level is not a map)")
         _sections(doc, "", path, sections)

@@ -246,7 +246,7 @@ class RecorderNode(SchemaNode):
         now_wall = time.monotonic_ns()
         for entry, data, info in batch:
             if entry.learn_offered:     # its first message: the writers are known now
-                self.learn_offered(entry)
+                self.write_channel(entry)
             entry.tracker.observe(info["publication_sequence_number"])
             tick = cdr_stamp_ns(data) if entry.is_clock else None
             if tick is not None and tick >= 0:   # a /clock without a valid tick: as others
@@ -311,7 +311,7 @@ class RecorderNode(SchemaNode):
             self.inbox.clear()
         return n
 
-    def learn_offered(self, entry: _Topic, writers=None) -> None:
+    def write_channel(self, entry: _Topic, writers=None) -> None:
         """Give ``entry``'s channel what its writers offer (``writers``, or those discovery
         shows now) and write it, unless it is written already."""
         entry.learn_offered = False
@@ -326,7 +326,7 @@ class RecorderNode(SchemaNode):
             if entry.learn_offered:
                 writers = self.writers_of(entry.name)
                 if writers:
-                    self.learn_offered(entry, writers)
+                    self.write_channel(entry, writers)
         try:
             self.writer.custom_data.update(self.loss_report())
             self.writer.flush()

@@ -18,6 +18,7 @@ import yaml
 from uw_manipulator import rosyaml, schema
 from uw_manipulator.metrics import METRIC_LABELS
 from uw_manipulator.names import CONTROLLERS, PLANT, TRAJECTORY
+from uw_manipulator.paths import config_file
 
 #: Per-joint metrics of :func:`uw_manipulator.metrics.summarize` (objective keys, columns).
 METRICS = tuple(METRIC_LABELS)
@@ -224,12 +225,10 @@ def _search_entry(name, node, param, body) -> Search:
 
 def parse(text: str, path: Path, kind: str) -> Spec:
     """Validate a spec's YAML ``text`` for ``kind`` ('sweep' or 'tune')."""
-    from uw_manipulator.paths import config_file
-
     try:
         doc = rosyaml.load(text)     # numbers typed as in the base parameter files
     except yaml.YAMLError as exc:
-        raise SpecError(f"spec: not valid YAML ({' '.join(str(exc).split())})") from None
+        raise SpecError(f"spec: {rosyaml.error_line(exc)}") from None
     if not isinstance(doc, dict):
         raise SpecError("spec: top level must be a mapping of keys such as base, vary")
     allowed = SWEEP_KEYS if kind == "sweep" else TUNE_KEYS
@@ -341,8 +340,6 @@ def _parse_tune(doc: dict, spec: Spec) -> None:
 def load(path, kind: str) -> Spec:
     """Read and validate the spec file at ``path`` (or a spec shipped in ``config/studies/``,
     by its bare name, as ``--params`` finds presets)."""
-    from uw_manipulator.paths import config_file
-
     try:
         path = config_file(str(path), "config/studies", "spec")
     except FileNotFoundError as exc:
