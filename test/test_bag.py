@@ -364,8 +364,9 @@ def test_kill_9_leaves_readable_data_and_repair_restores(graph, tmp_path):
     bag = tmp_path / "crash"
     procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=bag)
     rec = procs["recorder"]
-    # flush_period (1 s) puts the chunks on disk and rewrites metadata.yaml: wait for one.
-    assert wait_until(lambda: (bag / "crash_0.mcap").exists()
+    # flush_period (1 s) puts the chunks on disk and writes metadata.yaml (the .mcap is
+    # there before it, from the start): wait for one.
+    assert wait_until(lambda: (bag / "metadata.yaml").exists()
                       and read_metadata(bag)["message_count"] > 100
                       and sum(1 for _ in iter_messages(bag)) > 100, timeout=60), rec.text()
     rec.signal(signal.SIGKILL)
