@@ -187,13 +187,29 @@ def _digest(res, rows=None):
 # grid plus the split segments instead of a piece-by-piece walk (other rounding: over the whole
 # paper.yaml and fast.yaml runs θ within 9e-16 rad and τ within 6e-12 N·m of the old;
 # test_fuzzy holds the engine to scikit-fuzzy).
+#
+# FSMC's also depend on the host: its membership functions are numpy's ``np.exp`` on the
+# universe grid (bit for bit scikit-fuzzy's), and numpy computes float64 ``exp`` with an
+# AVX-512F routine of its own where the CPU has AVX-512F and with the C library's elsewhere,
+# which round some values apart by an ulp.  The first pair was written on AVX-512 hosts; the
+# second on an AVX2 host (2026-12-24), where the code of a8600ea, which wrote the first pair,
+# gives the very same digests as today's: the results did not move, the host did.
+try:
+    from numpy._core._multiarray_umath import __cpu_features__
+except ImportError:                 # numpy 1.x
+    from numpy.core._multiarray_umath import __cpu_features__
+_AVX512F = bool(__cpu_features__.get("AVX512F"))
 REFERENCE = {
     ("smc", ()): "171fde2764b202d53bb43bec53ceb2123bd7e1065a59cf87f718a46e4582acef",
-    ("fsmc", ()): "471d9159e9111c661c2d751db5af108271ac2f8b0ac092ec406060c560aa35e1",
+    ("fsmc", ()): ("471d9159e9111c661c2d751db5af108271ac2f8b0ac092ec406060c560aa35e1"
+                   if _AVX512F else
+                   "1e4f2fc8d377cc18c4d65afc98c4d10674d6f756ed0989fc9b607f01ffef4c83"),
     ("bsmc", ()): "71cf81e556f66f373e0c01621592fc655974f621600352e12a5477f2dc8dca6b",
     ("ctpd", ()): "531ca1a74d61206b685952cb2b3bfb196b196e540fa3ca4a0ed79f600a47219d",
     ("smc", ("fast.yaml",)): "e9ec868c977092b2d6f2251b9238312d56322061cb24dd3801b9ec966f18ad81",
-    ("fsmc", ("fast.yaml",)): "5e231afb8ccb68a25b2cac458d6ececd892c974c98fe7119590af71ea89bcc5f",
+    ("fsmc", ("fast.yaml",)): ("5e231afb8ccb68a25b2cac458d6ececd892c974c98fe7119590af71ea89bcc5f"
+                               if _AVX512F else
+                               "b9f8220401d8a4c4bfba04481c5e619ac5b2be3d083a28e6fa5b405c53702e04"),
     ("bsmc", ("fast.yaml",)): "17457804480411ee7f5f41ada19a1382e7ce22e13da43bc23c5b100ac60917d8",
     ("ctpd", ("fast.yaml",)): "31c793129f66171c454d39f0d547339b4c8e0d1e7c6574991bf3a292af5662ff",
 }
