@@ -273,10 +273,13 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
         assert probe.spin_until(lambda: any(map(held, probe.received["/diagnostics"])), 60), \
             procs["plant"].text()
         probe.drain()
-        # Held max_recorder_lag (200) steps past the last tick the recorder reported before
-        # the freeze, long before the histories (1,000) could overflow.
+        # Held max_recorder_lag (200) steps past the last tick the frozen recorder reported
+        # (how soon after its first report the freeze hits depends on the machine's load),
+        # before the histories (1,000) could overflow.
         states = len(probe.received["/joint_states"])
-        assert states <= 600, states
+        last = probe.received["/recorder/recorded"][-1].clock
+        taken = round((last.sec * 10**9 + last.nanosec) / 1e6)     # steps of 1 ms
+        assert states <= taken + 200 + 1 and states < 1000, (states, taken)
     finally:
         procs["recorder"].signal(signal.SIGCONT)
     for name, p in procs.items():
