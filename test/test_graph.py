@@ -242,6 +242,43 @@ def test_a_second_graph_on_the_domain_is_refused_not_mixed_in(graph, tmp_path):
     steps_on_then_stops_cleanly(probe, procs)
 
 
+def test_a_second_run_on_the_domain_is_refused_before_any_node_starts(graph, tmp_path):
+    """Two ``uw-manipulator run`` on one ROS domain: the second stops at once (exit 1, the
+    first's pid named) without starting a node or making its bag, and the first run is not
+    touched: it steps on, and what it recorded equals ``simulate`` to the bit.  Before the
+    domain was claimed, the second's plant could step before discovery showed it the first
+    plant, and the first plant died of the second's controller ("2 publishers on
+    /effort_controller/commands")."""
+    first_bag, second_bag = tmp_path / "first", tmp_path / "second"
+    log = tmp_path / "first.log"
+    with open(log, "w") as fh:
+        first = Proc(subprocess.Popen(
+            [*CLI, "run", "--controller", "fsmc", "--params", PAPER, "--duration", "0",
+             "--bag", str(first_bag)], stdout=fh, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, env=graph.env, start_new_session=True), log)
+    graph.procs.append(first)
+    probe = graph.probe()
+    probe.wait_for_messages("/joint_states", JointState)
+    second = graph.cli("run", "--controller", "smc", "--params", PAPER, "--duration", "1",
+                       "--bag", str(second_bag))
+    assert second.returncode == 1, second.stdout + second.stderr
+    assert (f"another uw-manipulator graph (pid {first.popen.pid}: uw-manipulator run "
+            f"--controller fsmc) runs on ROS_DOMAIN_ID {graph.env['ROS_DOMAIN_ID']}"
+            in second.stderr), second.stderr
+    assert not second_bag.exists()
+    n = len(probe.received["/joint_states"])
+    probe.wait_for_messages("/joint_states", JointState, n + 100)
+    first.signal(signal.SIGINT)
+    assert first.wait(60) == 130, first.text()
+    got = read_run(first_bag)
+    rows = len(got.t) - 1            # the last state's command may not have been recorded
+    assert rows > 100
+    want = offline("fsmc", [PAPER], len(got.t) * 1e-3)
+    for name in ("t", "q", "dq", "qd", "dqd", "ddqd", "tau"):
+        np.testing.assert_array_equal(getattr(got, name)[:rows], getattr(want, name)[:rows],
+                                      err_msg=name)
+
+
 def test_a_graph_held_for_its_recorder_is_not_taken_for_the_newcomer(graph, tmp_path):
     """The first graph's plant is held for its frozen recorder (its ticks stop at about
     max_recorder_lag steps) when a second plant starts: ticks alone would make the held one

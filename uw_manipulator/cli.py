@@ -136,12 +136,7 @@ class Progress:
 
 
 def cmd_run(args) -> int:
-    import shutil
-    import tempfile
-    from pathlib import Path
-
-    from uw_manipulator import graphspec, schema
-    from uw_manipulator.launcher import run_graph
+    from uw_manipulator import domainclaim, graphspec, schema
 
     files = _params_files(args.params)
     sections = schema.load_yaml(files)
@@ -151,9 +146,22 @@ def cmd_run(args) -> int:
     checked = {node: schema.node_params(sections, node, given.get(node))
                for node, _ in graphspec.graph_nodes(args.controller, record=not args.no_bag)}
     plant_p = checked["plant"]
-    duration = plant_p["duration"]
     if args.no_bag and args.bag:
         raise CliError("--bag and --no-bag exclude each other")
+    # The domain is ours before anything is created: a refused run leaves no bag behind.
+    with domainclaim.claimed([domainclaim.current_domain(args.domain_id)],
+                             f"uw-manipulator run --controller {args.controller}"):
+        return _run_claimed(args, files, plant_p)
+
+
+def _run_claimed(args, files, plant_p) -> int:
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from uw_manipulator.launcher import run_graph
+
+    duration = plant_p["duration"]
     bag = None
     if not args.no_bag:
         bag = Path(args.bag or Path("runs") / time.strftime(f"{args.controller}_%Y%m%d_%H%M%S"))
@@ -238,13 +246,9 @@ PAPER_RUNS = [
 
 
 def cmd_paper(args) -> int:
-    import os
-    import shutil
-    import threading
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
     from pathlib import Path
 
-    from uw_manipulator.launcher import run_graph
+    from uw_manipulator import domainclaim
 
     if args.duration is not None and not args.duration > 0:
         raise CliError("--duration must be > 0 s (it shortens every run; each run's own "
@@ -257,11 +261,24 @@ def cmd_paper(args) -> int:
         raise CliError(f"{bags_dir} already holds {', '.join(existing)}; use a new --out or "
                        "--force to replace them")
     jobs = max(1, min(args.jobs or 1, len(runs)))
-    base = args.domain_id if args.domain_id is not None else int(
-        os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    base = domainclaim.current_domain(args.domain_id)
     if base + jobs - 1 > MAX_DOMAIN_ID:
         raise CliError(f"--jobs {jobs} from ROS domain {base} needs domains up to "
                        f"{base + jobs - 1}; the highest is {MAX_DOMAIN_ID}")
+    # Every lane's domain is ours before the old bags go: a refused paper run deletes nothing.
+    with domainclaim.claimed(range(base, base + jobs), f"uw-manipulator paper --out {out}"):
+        return _paper_claimed(args, runs, jobs, base, bags_dir, logs_dir)
+
+
+def _paper_claimed(args, runs, jobs, base, bags_dir, logs_dir) -> int:
+    import shutil
+    import threading
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+    from pathlib import Path
+
+    from uw_manipulator.launcher import run_graph
+
+    out = Path(args.out)
     for name, _, _ in runs:
         for d in (bags_dir / name, logs_dir / name):
             if d.exists():
@@ -519,11 +536,12 @@ def _main(argv: list[str]) -> int:
             print(f"uw-manipulator node: error: {exc}", file=sys.stderr)
             return 1
     from uw_manipulator.bag import BagError
+    from uw_manipulator.domainclaim import DomainBusy
     from uw_manipulator.schema import ParameterError
 
     try:
         return args.func(args)
-    except (CliError, ParameterError, ValueError, OSError, BagError) as exc:
+    except (CliError, ParameterError, ValueError, OSError, BagError, DomainBusy) as exc:
         # OSError: a --params that is a directory, a file we may not read, a full disk.
         print(f"uw-manipulator {args.command}: error: {exc}", file=sys.stderr)
         return 1
