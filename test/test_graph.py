@@ -216,6 +216,44 @@ def test_second_controller_ends_plant_with_error(graph):
     assert "2 publishers on /effort_controller/commands" in plant.text()
 
 
+def test_a_stepping_plant_takes_only_its_own_controllers_commands(graph, tmp_path):
+    """Another graph's trajectory and controller, started by hand beside a stepping graph (its
+    plant would refuse itself), answer our states for a moment: the plant drops their
+    commands (they do not continue its controller's sequence numbers), steps on, and every
+    state equals ``simulate``'s to the bit; gone again within the grace, they end nothing.
+    It had died at once of "2 publishers on /effort_controller/commands", and in between
+    stepped once per command, from both."""
+    probe = graph.probe()
+    probe.subscribe("/joint_states", JointState)
+    # The plant waits for the probe (controller and probe): it sees every state from the first.
+    procs = hand_made_graph(graph, tmp_path, duration=0.0,
+                            plant_params={"startup_subscribers": 2})
+    probe.wait_for_messages("/joint_states", JointState)
+    others = [graph.node(exe, "--params-file", PAPER, "-r", f"__node:={exe}_b")
+              for exe in ("trajectory", "smc_controller")]
+    # Spun all along: the probe's history (1,000) holds one second of states.
+    assert probe.spin_until(lambda: "dropped a command" in procs["plant"].text(), 60), \
+        procs["plant"].text()
+    for p in others:
+        p.signal(signal.SIGINT)
+    assert probe.spin_until(lambda: all(p.popen.poll() is not None for p in others), 60)
+    assert [p.popen.returncode for p in others] == [0, 0], [p.text() for p in others]
+    n = len(probe.received["/joint_states"])
+    probe.wait_for_messages("/joint_states", JointState, n + 200)
+    assert procs["plant"].popen.poll() is None, procs["plant"].text()
+    for p in procs.values():
+        p.signal(signal.SIGINT)
+    for name, p in procs.items():
+        assert p.wait(60) == 0, f"{name}: {p.text()}"
+    probe.drain()
+    got = probe.received["/joint_states"]
+    want = offline("fsmc", [PAPER], len(got) * 1e-3)
+    np.testing.assert_array_equal([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                                   for m in got], np.round(want.t * 1e9).astype(int))
+    np.testing.assert_array_equal([m.position for m in got], want.q)
+    np.testing.assert_array_equal([m.velocity for m in got], want.dq)
+
+
 def steps_on_then_stops_cleanly(probe, procs):
     """The graph that was there first still steps (100 more states), and a SIGINT ends every
     node of it with 0."""

@@ -83,6 +83,9 @@ class PlantNode(SchemaNode):
         self.model.torque_breakdown(self.stepper.x[:2], self.stepper.x[2:], self.tau)
         self.last_valid = np.zeros(2)
         self.rejected = 0
+        self.dropped = 0                # lockstep commands not asked for (asked_for)
+        self.last_cmd_seq: int | None = None
+        self.contested_since: float | None = None
         self.fresh = False              # a valid command arrived since the last state
         self.stale_steps = 0
         # Command latencies (s) of the last LATENCY_WINDOW steps: bounded for long runs.
@@ -187,8 +190,9 @@ class PlantNode(SchemaNode):
         return self.subscribers_reached(self.clock_pub, at_least=1 + self.recorders)
 
     def graph_ready(self) -> bool:
+        n_cmd = self.cmd_sub.get_publisher_count()
         return (not self.pending_ready
-                and self.cmd_sub.get_publisher_count() >= 1
+                and (n_cmd == 1 if self.lockstep else n_cmd >= 1)
                 and not self.short_of_subscribers()
                 and self.reaches_graph(self.clock_pub, at_least=1 + self.recorders)
                 and self.count_publishers(self.ref_topic) >= 1
@@ -250,6 +254,8 @@ class PlantNode(SchemaNode):
     def on_watchdog(self):
         now = time.monotonic()
         self.check_sole_source()
+        if self.lockstep:
+            self.check_sole_controller(now)
         if not self.started:
             if self.graph_ready():
                 self.ready_since = self.ready_since or now
@@ -265,10 +271,6 @@ class PlantNode(SchemaNode):
                     self.report_waiting(self.missing_description())
             return
         if self.lockstep:
-            n_pub = self.cmd_sub.get_publisher_count()
-            if n_pub > 1:
-                raise NodeFinished(1, f"error: {n_pub} publishers on {self.cmd_sub.topic_name}; "
-                                      "lockstep needs exactly one controller")
             if self.held_since is not None:
                 self.check_hold(now)
             if self.waiting and now - self.t_sent > self.values["command_timeout"]:
@@ -276,6 +278,26 @@ class PlantNode(SchemaNode):
                     1, f"error: no command for the state at t={self.stepper.t:.6f} s (step "
                        f"{self.stepper.k}) within command_timeout={self.values['command_timeout']}"
                        f" s; {self.missing_description()}")
+
+    def check_sole_controller(self, now: float) -> None:
+        """End with exit 1 when our command topic has had more than one publisher for
+        ``SOLE_SOURCE_GRACE_S``: lockstep needs exactly one controller.
+
+        Not at once: a second graph started beside ours (by hand, or ``ros2 launch``) shows
+        its controller as soon as discovery does, and its plant refuses itself moments later,
+        upon which its launcher ends the rest of it.  Meanwhile a plant that is stepping takes
+        only the commands that continue its controller's sequence numbers (:meth:`on_command`);
+        one that is not does not start."""
+        n_pub = self.cmd_sub.get_publisher_count()
+        if n_pub <= 1:
+            self.contested_since = None
+            return
+        self.contested_since = self.contested_since or now
+        if now - self.contested_since >= SOLE_SOURCE_GRACE_S:
+            nodes = sorted({publisher_node(i) for i in
+                            self.get_publishers_info_by_topic(self.cmd_sub.topic_name)})
+            raise NodeFinished(1, f"error: {n_pub} publishers on {self.cmd_sub.topic_name} "
+                                  f"({', '.join(nodes)}); lockstep needs exactly one controller")
 
     def check_sole_source(self):
         """End with exit 1 when another node publishes our /clock or state topic: a second
@@ -374,6 +396,9 @@ class PlantNode(SchemaNode):
         n_cmd = self.cmd_sub.get_publisher_count()
         if n_cmd == 0:
             parts.append(f"no controller publishes on {self.cmd_sub.topic_name}")
+        elif n_cmd > 1 and self.lockstep:
+            parts.append(f"{n_cmd} publishers on {self.cmd_sub.topic_name} (lockstep needs "
+                         "exactly one controller)")
         if self.count_publishers(self.ref_topic) == 0:
             parts.append(f"no trajectory publishes on {self.ref_topic}")
         if self.pending_ready:
@@ -522,7 +547,9 @@ class PlantNode(SchemaNode):
                                        f"({self.rejected} rejected so far)")
         return None
 
-    def on_command(self, data: bytes):
+    def on_command(self, data: bytes, info: dict):
+        if self.lockstep and not self.asked_for(info.get("publication_sequence_number")):
+            return
         tau = self.check_command(data)
         if tau is not None:
             self.last_valid = tau
@@ -537,10 +564,37 @@ class PlantNode(SchemaNode):
             return
         if not self.started:
             return
-        # Commands carry no stamp, so a second controller shows only as a second publisher:
-        # the watchdog checks the publisher count.
         self.tau = self.last_valid.copy()
         self.advance()
+
+    def asked_for(self, seq: int | None) -> bool:
+        """Whether a lockstep command answers the state we sent (one command per state).
+
+        Commands carry no stamp and rclpy's message info names no writer, so a second
+        controller shows only as a second publisher (:meth:`check_sole_controller`) and by its
+        writer's sequence numbers: ours numbers its commands 1, 2, 3, ..., one per state.
+        While another publisher is there, only the command that continues the last one we
+        took is ours; the other's are dropped (counted), never stepped on.  A command when no
+        state waits for one is dropped too (two controllers used to step the plant twice)."""
+        if not self.started or not self.waiting:
+            if self.started:
+                self.drop_command("no state waits for one")
+            return False
+        if seq is not None and seq <= 0:
+            seq = None                  # the RMW gives no sequence numbers
+        if (self.last_cmd_seq is not None and seq is not None and seq != self.last_cmd_seq + 1
+                and self.cmd_sub.get_publisher_count() > 1):
+            self.drop_command(f"it does not continue our controller's commands (number {seq} "
+                              f"after {self.last_cmd_seq}) while "
+                              f"{self.cmd_sub.get_publisher_count()} publishers share the topic")
+            return False
+        self.last_cmd_seq = seq
+        return True
+
+    def drop_command(self, why: str) -> None:
+        self.dropped += 1
+        self.warn_throttled("dropped_cmd", f"dropped a command on {self.cmd_sub.topic_name}: "
+                                           f"{why} ({self.dropped} dropped so far)")
 
     def on_realtime_tick(self):
         if not self.fresh:
@@ -557,6 +611,7 @@ class PlantNode(SchemaNode):
                 "real_time_factor": round(self.stepper.t / wall, 3) if wall > 0 else 0.0,
                 "steps_without_fresh_command": self.stale_steps,
                 "rejected_commands": self.rejected,
+                "dropped_commands": self.dropped,
                 "holds_for_recorder": self.holds,
                 "held_for_recorder_s": round(self.held_s, 3),
                 "latency_mean_ms": round(float(lat.mean()), 4) if lat.size else float("nan"),
