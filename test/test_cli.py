@@ -89,10 +89,15 @@ def test_a_params_file_that_is_a_directory_is_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "Is a directory" in err, err
 
 
-def test_report_workers_are_checked_before_the_bags_are_read(tmp_path):
-    r = cli("report", str(tmp_path / "no-such-bag"), "--workers", "0")
-    assert r.returncode == 1
-    assert r.stderr == "uw-manipulator report: error: --workers must be >= 1 (got 0)\n", r.stderr
+@pytest.mark.parametrize("args", [["report", "no-such-bag", "--workers"],
+                                  ["paper", "--jobs"], ["sweep", "quick", "--workers"],
+                                  ["tune", "quick", "--trials"]])
+def test_counts_below_one_are_usage_errors_before_anything_is_read(args):
+    """A usage error (exit 2, one line), as argparse gives for a count that is no integer."""
+    r = cli(*args, "0")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr == (f"uw-manipulator {args[0]}: error: argument {args[-1]}: must be >= 1 "
+                        f"(got 0) (see uw-manipulator {args[0]} --help)\n"), r.stderr
 
 
 def test_help():

@@ -219,8 +219,6 @@ def cmd_report(args) -> int:
 
     from uw_manipulator.report import load_bags, make_report, prepare_workers
 
-    if args.workers is not None and args.workers < 1:
-        raise CliError(f"--workers must be >= 1 (got {args.workers})")
     prepare_workers(args.workers)       # its imports overlap the reading of the bags
     runs = load_bags(args.bags)
     out = Path(args.out)
@@ -362,6 +360,17 @@ def cmd_shm_clean(args) -> int:
     return 0
 
 
+def _count(text: str) -> int:
+    """An argparse type: an integer >= 1 (workers, jobs, trials); else a usage error."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (got {n})")
+    return n
+
+
 class _Parser(argparse.ArgumentParser):
     """Usage errors in one line (INTERFACES.md: errors print one clear line), exit 2."""
 
@@ -428,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("bags", nargs="+", metavar="BAG")
     sp.add_argument("--out", default="report", metavar="DIR", help="output directory")
     sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
-    sp.add_argument("--workers", type=int, metavar="N",
+    sp.add_argument("--workers", type=_count, metavar="N",
                     help="processes drawing the figures (default: one per core; 1: in this "
                          "process); the files do not depend on it")
     sp.set_defaults(func=cmd_report)
@@ -444,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID of the first graph (default: "
                                                   "inherited); with --jobs N the graphs running "
                                                   "at once use this one and the N-1 after it")
-    sp.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+    sp.add_argument("--jobs", type=_count, default=min(2, os.cpu_count() or 1), metavar="N",
                     help="graphs run at once, each on its own ROS domain (default: 2 on a "
                          "machine with 2 cores or more); results do not depend on it")
     sp.set_defaults(func=cmd_paper)
@@ -481,14 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("spec", metavar="SPEC.yaml")
         sp.add_argument("--out", metavar="DIR", help="output directory (default: the spec's name)")
         where = sp.add_mutually_exclusive_group()
-        where.add_argument("--workers", type=int, metavar="N", help="local worker processes "
+        where.add_argument("--workers", type=_count, metavar="N", help="local worker processes "
                            "(default: one per core)")
         where.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler "
                            "(tcp://host:8786) instead of a local cluster")
         if name == "sweep":
             sp.add_argument("--resume", action="store_true", help="skip the runs already in DIR")
         else:
-            sp.add_argument("--trials", type=int, metavar="N", help="finished trials to reach "
+            sp.add_argument("--trials", type=_count, metavar="N", help="finished trials to reach "
                             "(default: the spec's)")
             sp.add_argument("--storage", metavar="URL", help="Optuna storage (default: "
                             "sqlite:///DIR/study.db)")

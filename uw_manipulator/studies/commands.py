@@ -54,8 +54,6 @@ def tune_command(args) -> int:
         study = spec.load(args.spec, "tune")
     except SpecError as exc:
         return _error("tune", str(exc), 2)
-    if args.trials is not None and args.trials < 1:
-        return _error("tune", f"--trials must be >= 1 (got {args.trials})", 2)
     out = _out_dir(args)
     try:
         with engine.Cluster(args.workers, args.scheduler) as client:
