@@ -3,8 +3,11 @@
 The two-``run`` case on a live domain is in test_graph.py."""
 
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -14,18 +17,48 @@ from uw_manipulator.domainclaim import DomainBusy, claimed, current_domain
 
 TRY_CLAIM = """
 import sys
-from uw_manipulator.domainclaim import DomainBusy, claimed
+from pathlib import Path
+from uw_manipulator import domainclaim
+if len(sys.argv) > 2:
+    domainclaim.LOCK_DIR = Path(sys.argv[2])
 try:
-    with claimed([int(sys.argv[1])], "the other"):
+    with domainclaim.claimed([int(sys.argv[1])], "the other"):
         print("claimed")
-except DomainBusy as exc:
+except domainclaim.DomainBusy as exc:
     print(exc)
 """
 
 
-def try_claim_elsewhere(domain: int) -> str:
-    return subprocess.run([sys.executable, "-P", "-c", TRY_CLAIM, str(domain)],
+def try_claim_elsewhere(domain: int, lock_dir=None) -> str:
+    """Claim ``domain`` in another process; what it printed."""
+    return subprocess.run([sys.executable, "-P", "-c", TRY_CLAIM, str(domain),
+                           *([str(lock_dir)] if lock_dir else [])],
                           capture_output=True, text=True, check=True, timeout=60).stdout
+
+
+def try_claim_as(uid: int, domain: int) -> str:
+    """Claim ``domain`` in a forked child running as user ``uid`` (who may not be able to run
+    this interpreter afresh); what came of it."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                            # the child: no pytest, no exceptions out of here
+        try:
+            os.setgid(uid)
+            os.setuid(uid)
+            try:
+                with claimed([domain], "the other"):
+                    out = "claimed"
+            except DomainBusy as exc:
+                out = str(exc)
+        except BaseException as exc:        # noqa: BLE001 - reported to the parent
+            out = f"child failed: {exc!r}"
+        os.write(w, out.encode())
+        os._exit(0)
+    os.close(w)
+    with os.fdopen(r) as fh:
+        out = fh.read()
+    os.waitpid(pid, 0)
+    return out
 
 
 def test_a_claimed_domain_is_refused_to_another_process_until_released():
@@ -59,10 +92,39 @@ def test_current_domain_as_rcl_takes_it(monkeypatch, env, given, want):
     assert current_domain(given) == want
 
 
-def test_the_lock_file_is_open_to_every_user():
-    d = next_domain()
-    with claimed([d], "x"):
-        assert domainclaim.claim_path(d).stat().st_mode & 0o666 == 0o666
+def test_another_user_is_refused_too(monkeypatch):
+    """The lock file is made for every user (mode 0666 whatever our umask), and another
+    user's claim finds it held (the first claimant's umask had locked the others out, with no
+    claim and no word)."""
+    if os.getuid() != 0:
+        pytest.skip("needs root, to run the other claimant as another user")
+    shared = Path(tempfile.mkdtemp(prefix="uw_claims_", dir="/tmp"))   # tmp_path is root's
+    shared.chmod(0o1777)                    # as /tmp is
+    monkeypatch.setattr(domainclaim, "LOCK_DIR", shared)
+    old = os.umask(0o022)
+    try:
+        with claimed([3], "root's run"):
+            assert domainclaim.claim_path(3).stat().st_mode & 0o777 == 0o666
+            text = try_claim_as(65534, 3)
+            assert "(pid " in text and "root's run) runs on ROS_DOMAIN_ID 3" in text, text
+        assert try_claim_as(65534, 3) == "claimed"
+    finally:
+        os.umask(old)
+        shutil.rmtree(shared)
+
+
+def test_no_claim_where_no_lock_file_can_be_made_is_said(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(domainclaim, "LOCK_DIR", tmp_path / "missing")
+    with claimed([4], "x"):
+        pass
+    err = capsys.readouterr().err
+    assert err.startswith("warning: ROS domain 4 not claimed (") and "refused" in err, err
+
+
+def test_a_bad_domain_id_in_the_environment_is_named(monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", "abc")
+    with pytest.raises(ValueError, match="ROS_DOMAIN_ID='abc' is not a domain id"):
+        current_domain()
 
 
 @pytest.mark.parametrize("command", [

@@ -213,7 +213,10 @@ def test_second_controller_ends_plant_with_error(graph):
     graph.node("fsmc_controller")
     plant = graph.node("plant", "-p", "duration:=0.0", "-p", "startup_timeout:=30.0")
     assert plant.wait(60) == 1
-    assert "2 publishers on /effort_controller/commands" in plant.text()
+    assert ("2 publishers on /effort_controller/commands (/fsmc_controller, /smc_controller); "
+            "lockstep needs exactly one controller (another graph may share ROS_DOMAIN_ID "
+            f"{graph.domain}" in plant.text()), plant.text()
+    assert "graph complete, stepping" not in plant.text()      # it never started
 
 
 def test_a_stepping_plant_takes_only_its_own_controllers_commands(graph, tmp_path):
@@ -223,24 +226,38 @@ def test_a_stepping_plant_takes_only_its_own_controllers_commands(graph, tmp_pat
     state equals ``simulate``'s to the bit; gone again within the grace, they end nothing.
     It had died at once of "2 publishers on /effort_controller/commands", and in between
     stepped once per command, from both."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
+    probe.subscribe("/plant/stats", DiagnosticStatus, latched=True)
     # The plant waits for the probe (controller and probe): it sees every state from the first.
+    # A grace (for a second controller) longer than the 2 s default: the other graph's nodes
+    # must start, answer and leave within it, which a loaded machine may stretch.
     procs = hand_made_graph(graph, tmp_path, duration=0.0,
-                            plant_params={"startup_subscribers": 2})
+                            plant_params={"startup_subscribers": 2, "controller_grace": 30.0})
     probe.wait_for_messages("/joint_states", JointState)
     others = [graph.node(exe, "--params-file", PAPER, "-r", f"__node:={exe}_b")
               for exe in ("trajectory", "smc_controller")]
-    # Spun all along: the probe's history (1,000) holds one second of states.
+    # Once the other controller has answered one of our states (the plant says it dropped it:
+    # this probe, an older participant, discovers the newcomers' writers only seconds later),
+    # it leaves.  Spun all along: the probe's history (1,000) holds one second of states.
+    got = probe.received
     assert probe.spin_until(lambda: "dropped a command" in procs["plant"].text(), 60), \
-        procs["plant"].text()
+        graph.logs()
     for p in others:
         p.signal(signal.SIGINT)
     assert probe.spin_until(lambda: all(p.popen.poll() is not None for p in others), 60)
     assert [p.popen.returncode for p in others] == [0, 0], [p.text() for p in others]
-    n = len(probe.received["/joint_states"])
+    n = len(got["/joint_states"])
     probe.wait_for_messages("/joint_states", JointState, n + 200)
     assert procs["plant"].popen.poll() is None, procs["plant"].text()
+
+    def dropped():
+        last = {kv.key: kv.value for kv in got["/plant/stats"][-1].values} \
+            if got["/plant/stats"] else {}
+        return int(last.get("dropped_commands", 0))
+    assert probe.spin_until(lambda: dropped() > 0, 30), procs["plant"].text()
     for p in procs.values():
         p.signal(signal.SIGINT)
     for name, p in procs.items():

@@ -263,26 +263,37 @@ def cmd_paper(args) -> int:
     if base + jobs - 1 > MAX_DOMAIN_ID:
         raise CliError(f"--jobs {jobs} from ROS domain {base} needs domains up to "
                        f"{base + jobs - 1}; the highest is {MAX_DOMAIN_ID}")
-    # Every lane's domain is ours before the old bags go: a refused paper run deletes nothing.
+    t0 = time.monotonic()
+    # Every lane's domain is ours before the old bags go (a refused paper run deletes nothing),
+    # and only while graphs run: not through the report.
     with domainclaim.claimed(range(base, base + jobs), f"uw-manipulator paper --out {out}"):
-        return _paper_claimed(args, runs, jobs, base, bags_dir, logs_dir)
+        code = _paper_runs(args, runs, jobs, base, bags_dir, logs_dir, t0)
+    if code:
+        return code
+    from uw_manipulator.report import load_bags, make_report, prepare_workers
+
+    prepare_workers()                   # its imports overlap the reading of the bags
+    make_report(load_bags([bags_dir / n for n, _, _ in runs]), out / "report",
+                animate=not args.no_animation)
+    print(f"paper: {len(runs)} runs in {time.monotonic() - t0:.0f} s; bags in {bags_dir}; "
+          f"report {out / 'report' / 'index.html'}")
+    return 0
 
 
-def _paper_claimed(args, runs, jobs, base, bags_dir, logs_dir) -> int:
+def _paper_runs(args, runs, jobs, base, bags_dir, logs_dir, t0) -> int:
+    """Every run of ``runs`` through its graph, ``jobs`` at once; 0, or 130 if interrupted
+    (CliError if one failed)."""
     import shutil
     import threading
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-    from pathlib import Path
 
     from uw_manipulator.launcher import run_graph
 
-    out = Path(args.out)
     for name, _, _ in runs:
         for d in (bags_dir / name, logs_dir / name):
             if d.exists():
                 shutil.rmtree(d)
     bags_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
     stop = threading.Event()
     lanes = list(range(base, base + jobs))          # one ROS domain per graph running at once
     lock = threading.Lock()
@@ -327,13 +338,6 @@ def _paper_claimed(args, runs, jobs, base, bags_dir, logs_dir) -> int:
         if res.code == 130:
             return 130
         raise CliError(f"run {name} failed: {res.message}")
-    from uw_manipulator.report import load_bags, make_report, prepare_workers
-
-    prepare_workers()                   # its imports overlap the reading of the bags
-    make_report(load_bags([bags_dir / n for n, _, _ in runs]), out / "report",
-                animate=not args.no_animation)
-    print(f"paper: {len(runs)} runs in {time.monotonic() - t0:.0f} s; bags in {bags_dir}; "
-          f"report {out / 'report' / 'index.html'}")
     return 0
 
 

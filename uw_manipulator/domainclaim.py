@@ -10,17 +10,26 @@ exists: a second ``run`` (or ``paper``) on a claimed domain stops at once with t
 and never joins the domain.  Graphs started otherwise (``ros2 run``, ``ros2 launch``, or on
 another host) are still caught by the nodes' own checks.
 
-The lock is a ``flock`` on ``<tmp>/uw_manipulator_graph_<domain>.lock``, shared by every user
-of the host (DDS domains are), released by the kernel when the holder exits, however it ends.
+The lock is a ``flock`` on ``/tmp/uw_manipulator_graph_<domain>.lock`` (a fixed directory, not
+``$TMPDIR``: every user of the host shares the DDS domains), released by the kernel when the
+command exits, however it ends (a ``run`` killed with SIGKILL frees it while its nodes, sent
+SIGTERM, are still leaving).  A claim that cannot be taken (an unwritable directory) is
+reported on stderr and the command goes on, as it did before claims.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import os
+import sys
 import tempfile
+import time
 from pathlib import Path
+
+#: Where the lock files are: /tmp where there is one (shared whatever ``$TMPDIR`` says).
+LOCK_DIR = Path("/tmp") if os.path.isdir("/tmp") else Path(tempfile.gettempdir())
 
 
 class DomainBusy(RuntimeError):
@@ -40,21 +49,50 @@ def current_domain(domain_id: int | None = None) -> int:
     unset or empty)."""
     if domain_id is not None:
         return int(domain_id)
-    return int(os.environ.get("ROS_DOMAIN_ID", "").strip() or 0)
+    text = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    try:
+        return int(text or 0)
+    except ValueError:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r} is not a domain id (an integer)") from None
 
 
 def claim_path(domain_id: int) -> Path:
-    return Path(tempfile.gettempdir()) / f"uw_manipulator_graph_{int(domain_id)}.lock"
+    return LOCK_DIR / f"uw_manipulator_graph_{int(domain_id)}.lock"
 
 
-def _open(path: Path) -> int | None:
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-    except OSError:
-        return None                 # an unwritable temporary directory: no claim then
-    with contextlib.suppress(OSError):
-        os.fchmod(fd, 0o666)        # the first user's umask must not lock the others out
-    return fd
+def _open(path: Path) -> int:
+    """A descriptor on the lock file, created (mode 0666) if need be; OSError if neither.
+
+    Opened without ``O_CREAT`` first: where ``fs.protected_regular`` is set (systemd's
+    default), opening another user's file in a sticky directory with ``O_CREAT`` fails even
+    when its mode allows it.  Read-only where it is not ours to write: a flock needs no more."""
+    for flags in (os.O_RDWR, os.O_RDWR | os.O_CREAT | os.O_EXCL, os.O_RDONLY):
+        try:
+            fd = os.open(path, flags, 0o666)
+        except FileExistsError:
+            continue                # made by another claimant meanwhile: open it
+        except FileNotFoundError:
+            if flags & os.O_CREAT:
+                raise
+            continue
+        except PermissionError:
+            continue
+        if flags & os.O_CREAT:
+            with contextlib.suppress(OSError):
+                os.fchmod(fd, 0o666)    # our umask must not lock the other users out
+        return fd
+    raise PermissionError(errno.EACCES, "cannot open", str(path))
+
+
+def _holder(fd: int) -> str:
+    """What the holder wrote (it writes just after it locks: read again briefly if empty)."""
+    for _ in range(5):
+        with contextlib.suppress(OSError):
+            text = os.pread(fd, 512, 0).decode(errors="replace").strip()
+            if text:
+                return text
+        time.sleep(0.01)
+    return ""
 
 
 @contextlib.contextmanager
@@ -65,19 +103,21 @@ def claimed(domains, what: str):
     fds = []
     try:
         for d in domains:
-            fd = _open(claim_path(d))
-            if fd is None:
+            path = claim_path(d)
+            try:
+                fd = _open(path)
+            except OSError as exc:
+                print(f"warning: ROS domain {d} not claimed ({path}: {exc.strerror}); another "
+                      "graph started on it would not be refused at once", file=sys.stderr)
                 continue
             fds.append(fd)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = ""
-                with contextlib.suppress(OSError):
-                    holder = os.pread(fd, 512, 0).decode(errors="replace").strip()
-                raise DomainBusy(int(d), holder) from None
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"pid {os.getpid()}: {what}\n".encode(), 0)
+                raise DomainBusy(int(d), _holder(fd)) from None
+            with contextlib.suppress(OSError):      # read-only: the lock holds all the same
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"pid {os.getpid()}: {what}\n".encode(), 0)
         yield
     finally:
         for fd in fds:

@@ -183,6 +183,9 @@ PLANT = [
           "wall timer with the last command held", choices=("lockstep", "realtime")),
     Param("command_timeout", 5.0, "lockstep: wall time to wait for a command before failing",
           "s", 0, 3600, True),
+    Param("controller_grace", 2.0, "lockstep: wall time a second publisher of the command "
+          "topic is borne (another graph's controller, leaving) before the plant fails; its "
+          "commands are dropped meanwhile", "s", 0, 3600),
     Param("startup_timeout", 60.0, "wall time to wait for controller and subscribers at start",
           "s", 0, 3600, True),
     Param("startup_subscribers", 1, "lockstep: number of /joint_states subscriptions to wait "

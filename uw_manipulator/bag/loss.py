@@ -8,6 +8,18 @@ jumps: each jump is a number of samples that never reached the bag.
 from __future__ import annotations
 
 
+#: rmw's ``RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED`` (UINT64_MAX), should an RMW pass it on.
+UNSUPPORTED = 2**64 - 1
+
+
+def sequence_number(seq: int | None) -> int | None:
+    """A writer's sample number as rclpy's message info gives it, ``None`` where the RMW gives
+    none (``None``, 0 or rmw's "unsupported" marker)."""
+    if seq is None or seq <= 0 or seq >= UNSUPPORTED:
+        return None
+    return seq
+
+
 class SequenceTracker:
     """Lost samples of one topic, from the sequence numbers of the samples that arrived.
 
@@ -35,7 +47,8 @@ class SequenceTracker:
     def observe(self, seq: int | None) -> int:
         """Account for a sample numbered ``seq`` (``None``: the RMW gives no numbers); the
         number of samples found missing just before it."""
-        if seq is None or seq <= 0:
+        seq = sequence_number(seq)
+        if seq is None:
             return 0
         last = self._last
         if seq in last:

@@ -22,6 +22,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uw_manipulator import config, names
 from uw_manipulator.bag.logtime import cdr_stamp_ns
+from uw_manipulator.bag.loss import sequence_number
 from uw_manipulator.serialized import MalformedMessage
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, LATCHED_QOS,
                                           NAME_DISCOVERY_S, REF_TOPIC, SOLE_SOURCE_GRACE_S,
@@ -281,7 +282,7 @@ class PlantNode(SchemaNode):
 
     def check_sole_controller(self, now: float) -> None:
         """End with exit 1 when our command topic has had more than one publisher for
-        ``SOLE_SOURCE_GRACE_S``: lockstep needs exactly one controller.
+        ``controller_grace`` (wall s): lockstep needs exactly one controller.
 
         Not at once: a second graph started beside ours (by hand, or ``ros2 launch``) shows
         its controller as soon as discovery does, and its plant refuses itself moments later,
@@ -293,11 +294,14 @@ class PlantNode(SchemaNode):
             self.contested_since = None
             return
         self.contested_since = self.contested_since or now
-        if now - self.contested_since >= SOLE_SOURCE_GRACE_S:
-            nodes = sorted({publisher_node(i) for i in
-                            self.get_publishers_info_by_topic(self.cmd_sub.topic_name)})
+        if now - self.contested_since >= self.values["controller_grace"]:
+            # Every publisher, not each name once: two graphs of one kind have the same names.
+            nodes = sorted(publisher_node(i) for i in
+                           self.get_publishers_info_by_topic(self.cmd_sub.topic_name))
             raise NodeFinished(1, f"error: {n_pub} publishers on {self.cmd_sub.topic_name} "
-                                  f"({', '.join(nodes)}); lockstep needs exactly one controller")
+                                  f"({', '.join(nodes)}); lockstep needs exactly one controller"
+                                  " (another graph may share ROS_DOMAIN_ID "
+                                  f"{self.context.get_domain_id()}: give each graph its own)")
 
     def check_sole_source(self):
         """End with exit 1 when another node publishes our /clock or state topic: a second
@@ -548,7 +552,8 @@ class PlantNode(SchemaNode):
         return None
 
     def on_command(self, data: bytes, info: dict):
-        if self.lockstep and not self.asked_for(info.get("publication_sequence_number")):
+        if self.lockstep and not self.asked_for(
+                sequence_number(info.get("publication_sequence_number"))):
             return
         tau = self.check_command(data)
         if tau is not None:
@@ -575,13 +580,14 @@ class PlantNode(SchemaNode):
         writer's sequence numbers: ours numbers its commands 1, 2, 3, ..., one per state.
         While another publisher is there, only the command that continues the last one we
         took is ours; the other's are dropped (counted), never stepped on.  A command when no
-        state waits for one is dropped too (two controllers used to step the plant twice)."""
+        state waits for one is dropped too (two controllers used to step the plant twice).
+        What this cannot tell apart: two controllers that have answered the same states since
+        before our first command (their numbers run alike), or any two where the RMW gives no
+        numbers (``seq`` None); the first to answer is taken, until the grace ends the run."""
         if not self.started or not self.waiting:
             if self.started:
                 self.drop_command("no state waits for one")
             return False
-        if seq is not None and seq <= 0:
-            seq = None                  # the RMW gives no sequence numbers
         if (self.last_cmd_seq is not None and seq is not None and seq != self.last_cmd_seq + 1
                 and self.cmd_sub.get_publisher_count() > 1):
             self.drop_command(f"it does not continue our controller's commands (number {seq} "
