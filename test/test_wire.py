@@ -312,11 +312,12 @@ def test_a_misspelled_parameter_given_to_the_node_stops_it(graph, tmp_path, wher
     shared = tmp_path / "shared.yaml"
     shared.write_text("/**:\n  ros__parameters:\n    robot_description: arm\n")
     p = graph.node("plant", "--params-file", str(shared), "-p", "trajectory:durtion:=1.0")
-    probe = graph.probe()
-    assert probe.spin_until(lambda: "plant" in probe.node.get_node_names(), 60), p.text()
+    # Its start-up line, not its name in the graph: the name shows while the node is still
+    # being built, and a SIGINT then ended it before the warning (a CI failure).
+    assert p.wait_for("waiting for a controller", 60), p.text()
+    assert "ignoring parameters this node does not have: robot_description" in p.text()
     p.signal(signal.SIGINT)
     assert p.wait(30) == 0, p.text()
-    assert "ignoring parameters this node does not have: robot_description" in p.text()
 
 
 def test_a_reloaded_parameter_dump_raises_no_warning(graph, tmp_path):
