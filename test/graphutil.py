@@ -46,9 +46,32 @@ _BLOCK, _BLOCK_LOCK = _reserve_block()
 _DOMAINS = itertools.cycle(range(1 + _BLOCK * DOMAIN_BLOCK, 1 + (_BLOCK + 1) * DOMAIN_BLOCK))
 
 
+def _claimed_now(domain: int) -> bool:
+    """Whether a ``uw-manipulator run``/``paper`` of this host holds ``domain`` at the moment
+    (:mod:`uw_manipulator.domainclaim`): a user's paper on domains 0 and 1 beside a test run."""
+    from uw_manipulator.domainclaim import claim_path
+
+    try:
+        fd = os.open(claim_path(domain), os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)                # also lets go of the lock if we just took it
+    return False
+
+
 def next_domain() -> int:
-    """A ROS domain that no other test run on this machine uses while this one runs."""
-    return next(_DOMAINS)
+    """A ROS domain that no other test run on this machine uses while this one runs, nor a
+    graph of ``uw-manipulator`` started outside the tests, as far as it has claimed it."""
+    for _ in range(DOMAIN_BLOCK):
+        d = next(_DOMAINS)
+        if not _claimed_now(d):
+            return d
+    return d
 
 
 def next_domains(n: int) -> int:

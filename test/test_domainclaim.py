@@ -146,3 +146,14 @@ def test_run_and_paper_on_a_claimed_domain_stop_before_touching_anything(tmp_pat
     assert f"the holder) runs on ROS_DOMAIN_ID {first + 1}" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert old.exists() and not (tmp_path / "bag").exists()
+
+
+def test_the_test_harness_skips_a_domain_a_graph_holds():
+    """A user's ``paper`` (domains 0 and 1) beside a test run: the tests' domains go round it."""
+    import graphutil
+
+    d = next_domain()
+    assert not graphutil._claimed_now(d)
+    with claimed([d], "a user's paper"):
+        assert graphutil._claimed_now(d)
+    assert not graphutil._claimed_now(d)
