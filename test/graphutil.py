@@ -50,18 +50,10 @@ def _claimed_now(domain: int) -> bool:
     """Whether a ``uw-manipulator run``/``paper`` of this host holds ``domain`` at the moment
     (:mod:`uw_manipulator.domainclaim`): a user's paper on domains 0 and 1 beside a test run."""
     from uw_manipulator.domainclaim import claim_path
+    from uw_manipulator.shm import held
 
-    try:
-        fd = os.open(claim_path(domain), os.O_RDONLY)
-    except OSError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)                # also lets go of the lock if we just took it
-    return False
+    path = claim_path(domain)
+    return path.exists() and held(path)
 
 
 def next_domain() -> int:
