@@ -157,3 +157,74 @@ def test_the_test_harness_skips_a_domain_a_graph_holds():
     with claimed([d], "a user's paper"):
         assert graphutil._claimed_now(d)
     assert not graphutil._claimed_now(d)
+
+
+RCL_DOMAIN = """
+import json, os, sys
+import rclpy
+from rclpy.context import Context
+out = {}
+for text in json.loads(sys.argv[1]):
+    os.environ["ROS_DOMAIN_ID"] = text
+    ctx = Context()
+    try:
+        rclpy.init(context=ctx)
+    except Exception:               # rcl refuses it
+        out[text] = None
+        continue
+    out[text] = ctx.get_domain_id()
+    rclpy.shutdown(context=ctx)
+print(json.dumps(out))
+"""
+
+
+def test_ros_domain_id_is_read_as_rcl_reads_it():
+    """The domain claimed is the one the nodes join: rcl reads ROS_DOMAIN_ID with C's strtoul
+    (base 0), so 0226 is octal, 0x1f hexadecimal, 185x is 185 and -1 the default (0).  Read
+    with int(), 0226 claimed 226 while the nodes joined 150, beside a graph that held it."""
+    import json
+
+    texts = ["0226", "0150", "-1", "-2", "185x", "0x1f", " 7 ", "+5", "0", "00", "-0", "abc",
+             "0x", "08", "300"]
+    rcl = json.loads(subprocess.run([sys.executable, "-P", "-c", RCL_DOMAIN, json.dumps(texts)],
+                                    capture_output=True, text=True, check=True,
+                                    timeout=120).stdout)
+    ours = {}
+    for t in texts:
+        try:
+            ours[t] = domainclaim.rcl_domain_id(t)
+        except ValueError:
+            ours[t] = None
+    assert ours == rcl
+    assert rcl["0226"] == 150          # the case that had mixed two graphs
+
+
+@pytest.mark.parametrize("env,arg,code,words", [
+    ("300", None, 1, "ROS_DOMAIN_ID='300' is outside 0 .. 232"),
+    ("-2", None, 1, "ROS_DOMAIN_ID='-2' is outside 0 .. 232"),
+    (None, "233", 2, "argument --domain-id: must be in 0 .. 232 (got 233)"),
+    (None, "-1", 2, "argument --domain-id: must be in 0 .. 232 (got -1)"),
+])
+def test_a_domain_fast_dds_cannot_use_is_one_line_before_anything_starts(tmp_path, env, arg,
+                                                                         code, words):
+    e = graph_env(next_domain())
+    if env is not None:
+        e["ROS_DOMAIN_ID"] = env
+    r = subprocess.run([*CLI, "run", "--controller", "smc", "--bag", str(tmp_path / "bag"),
+                        *(["--domain-id", arg] if arg else [])],
+                       capture_output=True, text=True, timeout=120, env=e)
+    assert r.returncode == code, r.stdout + r.stderr
+    assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "bag").exists()
+
+
+def test_run_claims_the_domain_rcl_reads_from_the_environment(tmp_path):
+    """ROS_DOMAIN_ID in octal: the run is refused on the domain its nodes would have joined."""
+    d = next_domain()
+    e = graph_env(d)
+    e["ROS_DOMAIN_ID"] = f"0{d:o}"
+    with claimed([d], "the holder"):
+        r = subprocess.run([*CLI, "run", "--controller", "smc", "--bag", str(tmp_path / "bag")],
+                           capture_output=True, text=True, timeout=120, env=e)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert f"the holder) runs on ROS_DOMAIN_ID {d};" in r.stderr, r.stderr

@@ -231,11 +231,12 @@ def test_a_stepping_plant_takes_only_its_own_controllers_commands(graph, tmp_pat
     probe = graph.probe()
     probe.subscribe("/joint_states", JointState)
     probe.subscribe("/plant/stats", DiagnosticStatus, latched=True)
-    # The plant waits for the probe (controller and probe): it sees every state from the first.
+    # The plant waits for the probe (controller, recorder, probe): it sees every state.
     # A grace (for a second controller) longer than the 2 s default: the other graph's nodes
     # must start, answer and leave within it, which a loaded machine may stretch.
-    procs = hand_made_graph(graph, tmp_path, duration=0.0,
-                            plant_params={"startup_subscribers": 2, "controller_grace": 30.0})
+    bag = tmp_path / "bag"
+    procs = hand_made_graph(graph, tmp_path, duration=0.0, bag=bag,
+                            plant_params={"startup_subscribers": 3, "controller_grace": 30.0})
     probe.wait_for_messages("/joint_states", JointState)
     others = [graph.node(exe, "--params-file", PAPER, "-r", f"__node:={exe}_b")
               for exe in ("trajectory", "smc_controller")]
@@ -269,6 +270,12 @@ def test_a_stepping_plant_takes_only_its_own_controllers_commands(graph, tmp_pat
                                    for m in got], np.round(want.t * 1e9).astype(int))
     np.testing.assert_array_equal([m.position for m in got], want.q)
     np.testing.assert_array_equal([m.velocity for m in got], want.dq)
+    # The bag holds the other controller's commands too: it is marked so (two writers; the
+    # other's name only if discovery told it before that node left).
+    mixed = json.loads(read_metadata(bag)["custom_data"]["mixed_sources"])
+    assert list(mixed) == ["/effort_controller/commands"], mixed
+    writers = mixed["/effort_controller/commands"]
+    assert len(writers) == 2 and "/fsmc_controller" in writers, mixed
 
 
 def steps_on_then_stops_cleanly(probe, procs):

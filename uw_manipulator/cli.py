@@ -10,6 +10,7 @@ import signal
 import sys
 import time
 
+from uw_manipulator.domainclaim import MAX_DOMAIN_ID
 from uw_manipulator.names import CONTROLLERS, EXECUTABLES
 
 
@@ -148,13 +149,14 @@ def cmd_run(args) -> int:
     plant_p = checked["plant"]
     if args.no_bag and args.bag:
         raise CliError("--bag and --no-bag exclude each other")
-    # The domain is ours before anything is created: a refused run leaves no bag behind.
-    with domainclaim.claimed([domainclaim.current_domain(args.domain_id)],
-                             f"uw-manipulator run --controller {args.controller}"):
-        return _run_claimed(args, files, plant_p)
+    # The domain is ours before anything is created (a refused run leaves no bag behind), and
+    # given to the nodes as the number claimed, not as the text rcl would read again.
+    domain = domainclaim.current_domain(args.domain_id)
+    with domainclaim.claimed([domain], f"uw-manipulator run --controller {args.controller}"):
+        return _run_claimed(args, files, plant_p, domain)
 
 
-def _run_claimed(args, files, plant_p) -> int:
+def _run_claimed(args, files, plant_p, domain: int) -> int:
     import shutil
     import tempfile
     from pathlib import Path
@@ -174,8 +176,8 @@ def _run_claimed(args, files, plant_p) -> int:
     prog = Progress(f"{args.controller} {args.mode or plant_p['mode']}", duration or None)
     ns = "/" + args.namespace.strip("/")
     out = run_graph(args.controller, files, run_dir, mode=args.mode, duration=args.duration,
-                    bag=bag, domain_id=args.domain_id, namespace=ns,
-                    monitor=prog.monitor(args.domain_id, ns), stats_readers=1)
+                    bag=bag, domain_id=domain, namespace=ns,
+                    monitor=prog.monitor(domain, ns), stats_readers=1)
     kept = f"; bag {bag}" if bag else ""
     if out.code == 0 and scratch:
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -226,9 +228,6 @@ def cmd_report(args) -> int:
     print(f"report: {out / 'index.html'}, {out / 'metrics.md'}, {out / 'metrics.json'}")
     return 0
 
-
-#: The highest ROS domain id Fast DDS accepts on Linux.
-MAX_DOMAIN_ID = 232
 
 #: The paper's studies: (bag name, controller, parameter files after paper.yaml).
 PAPER_RUNS = [
@@ -364,15 +363,24 @@ def cmd_shm_clean(args) -> int:
     return 0
 
 
-def _count(text: str) -> int:
-    """An argparse type: an integer >= 1 (workers, jobs, trials); else a usage error."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 (got {n})")
-    return n
+def _int_in(lo: int, hi: int | None = None):
+    """An argparse type: an integer in ``lo`` .. ``hi`` (no upper bound: ``None``); else a
+    usage error saying the bounds."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+        if n < lo or (hi is not None and n > hi):
+            bounds = f">= {lo}" if hi is None else f"in {lo} .. {hi}"
+            raise argparse.ArgumentTypeError(f"must be {bounds} (got {n})")
+        return n
+    return parse
+
+
+#: Workers, jobs, trials; a ROS domain id Fast DDS can use.
+_count = _int_in(1)
+_domain = _int_in(0, MAX_DOMAIN_ID)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -413,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--mode", choices=("lockstep", "realtime"), help="plant mode (default: "
                                                                      "from the parameters)")
     sp.add_argument("--duration", type=float, help="simulated time, s (default: parameters)")
-    sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph (default: "
+    sp.add_argument("--domain-id", type=_domain, help="ROS_DOMAIN_ID for the graph (default: "
                                                   "inherited)")
     sp.add_argument("--log-dir", metavar="DIR", help="where node logs go (default: beside the "
                                                      "bag, or a temporary directory)")
@@ -454,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--only", nargs="+", metavar="NAME", help="only runs whose name contains")
     sp.add_argument("--force", action="store_true", help="replace bags already in --out")
     sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
-    sp.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID of the first graph (default: "
+    sp.add_argument("--domain-id", type=_domain, help="ROS_DOMAIN_ID of the first graph (default: "
                                                   "inherited); with --jobs N the graphs running "
                                                   "at once use this one and the N-1 after it")
     sp.add_argument("--jobs", type=_count, default=min(2, os.cpu_count() or 1), metavar="N",

@@ -44,16 +44,55 @@ class DomainBusy(RuntimeError):
             "ROS_DOMAIN_ID)")
 
 
+#: The highest ROS domain id Fast DDS accepts on Linux (its port arithmetic).
+MAX_DOMAIN_ID = 232
+_ULONG = 2**64
+
+
+def rcl_domain_id(text: str) -> int:
+    """What rcl makes of ``ROS_DOMAIN_ID=text``: C's ``strtoul(text, &end, 0)``, so ``0x1f`` is
+    hexadecimal and ``0226`` octal (150), trailing characters after a number are ignored, and
+    ``-1`` (SIZE_MAX, rcl's "default") is domain 0; ValueError where rcl refuses it too.
+
+    The command line must claim the domain its nodes will really join: ``int()`` read
+    ``0226`` as 226 while the nodes joined 150, where another graph ran unclaimed."""
+    t = text.lstrip(" \t\n\v\f\r")
+    sign = 1
+    if t[:1] in "+-" and t:
+        sign, t = (-1 if t[0] == "-" else 1), t[1:]
+    if t[:2].lower() == "0x" and t[2:3] and t[2] in "0123456789abcdefABCDEF":
+        base, t = 16, t[2:]
+    elif t[:1] == "0":
+        base = 8
+    else:
+        base = 10
+    digits = "0123456789abcdef"[:base]
+    n = 0
+    while t and t[0].lower() in digits:
+        n, t = n * base + digits.index(t[0].lower()), t[1:]
+    if n == 0 and t:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r} is not a domain id (an integer, as rcl reads "
+                         "it)")
+    if n >= _ULONG:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r} is out of range")
+    n = n if sign > 0 else (_ULONG - n) % _ULONG
+    return 0 if n == _ULONG - 1 else n          # SIZE_MAX: rcl's default domain
+
+
 def current_domain(domain_id: int | None = None) -> int:
-    """``domain_id``, or the one rcl would take from the environment (``ROS_DOMAIN_ID``, 0 when
-    unset or empty)."""
-    if domain_id is not None:
-        return int(domain_id)
-    text = os.environ.get("ROS_DOMAIN_ID", "").strip()
-    try:
-        return int(text or 0)
-    except ValueError:
-        raise ValueError(f"ROS_DOMAIN_ID={text!r} is not a domain id (an integer)") from None
+    """``domain_id``, or the one rcl takes from the environment (``ROS_DOMAIN_ID``, 0 when
+    unset or empty: :func:`rcl_domain_id`); ValueError outside 0 .. ``MAX_DOMAIN_ID``."""
+    if domain_id is None:
+        text = os.environ.get("ROS_DOMAIN_ID", "")
+        domain_id = rcl_domain_id(text) if text.strip() else 0
+        where = f"ROS_DOMAIN_ID={text!r}"
+    else:
+        domain_id = int(domain_id)
+        where = f"domain id {domain_id}"
+    if not 0 <= domain_id <= MAX_DOMAIN_ID:
+        raise ValueError(f"{where} is outside 0 .. {MAX_DOMAIN_ID}, the domains Fast DDS can "
+                         "use")
+    return domain_id
 
 
 def claim_path(domain_id: int) -> Path:

@@ -110,7 +110,10 @@ class RecorderNode(SchemaNode):
         self.sim_ns = 0                 # the latest tick
         self.round_start = 0.0
         self.finishing_since: float | None = None
-        self._sole_topics = {names.CLOCK, self.resolve_topic_name(names.JOINT_STATES)}
+        # Topics one node writes in a graph of ours: a second writer is another graph (the
+        # commands too: a plant drops another graph's, but the bag would hold them).
+        self._sole_topics = {names.CLOCK, self.resolve_topic_name(names.JOINT_STATES),
+                             self.resolve_topic_name(names.COMMANDS)}
         for entry in (e for e in v["subscribe_at_start"] if e):
             topic, sep, msgtype = entry.partition("=")
             if not sep:
