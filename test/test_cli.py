@@ -122,6 +122,14 @@ def test_paper_command_runs_studies_through_the_graph(graph, tmp_path):
     again = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
                       "--jobs", "1")
     assert again.returncode == 1 and "--force" in again.stderr
+    # One run redone: the report still covers the other bag (it had shown the redone alone).
+    redo = graph.cli("paper", "--out", str(out), "--duration", "0.3", "--only", "s41_no_water",
+                     "--no-animation", "--jobs", "1", "--force",
+                     "--domain-id", str(graph.domain))
+    assert redo.returncode == 0, redo.stdout + redo.stderr
+    assert "report over 1 new and 1 kept from before" in redo.stdout, redo.stdout
+    md = (out / "report" / "metrics.md").read_text()
+    assert "Section 4.1" in md and "Section 4.2: SMC vs FSMC, T_s = 1 ms" in md, md
 
 
 def test_a_run_commands_heap_is_frozen_once_its_watcher_is_up():

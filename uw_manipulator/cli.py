@@ -272,10 +272,16 @@ def cmd_paper(args) -> int:
     from uw_manipulator.report import load_bags, make_report, prepare_workers
 
     prepare_workers()                   # its imports overlap the reading of the bags
-    make_report(load_bags([bags_dir / n for n, _, _ in runs]), out / "report",
+    # Over every bag of the paper in DIR, not only those run now: `--only X --force` redoes X,
+    # and the report had then shown X alone (the other sections' old figures left beside it).
+    names_now = {n for n, _, _ in runs}
+    shown = [n for n, _, _ in PAPER_RUNS
+             if n in names_now or (bags_dir / n / "metadata.yaml").exists()]
+    make_report(load_bags([bags_dir / n for n in shown]), out / "report",
                 animate=not args.no_animation)
+    kept = f" and {len(shown) - len(runs)} kept from before" if len(shown) > len(runs) else ""
     print(f"paper: {len(runs)} runs in {time.monotonic() - t0:.0f} s; bags in {bags_dir}; "
-          f"report {out / 'report' / 'index.html'}")
+          f"report over {len(runs)} new{kept}: {out / 'report' / 'index.html'}")
     return 0
 
 
