@@ -274,12 +274,13 @@ def test_a_recorder_that_lags_behind_still_records_every_step(graph, tmp_path):
             procs["plant"].text()
         probe.drain()
         # Held max_recorder_lag (200) steps past the last tick the frozen recorder reported
-        # (how soon after its first report the freeze hits depends on the machine's load),
-        # before the histories (1,000) could overflow.
+        # (how soon after its first report the freeze hits depends on the machine's load: a
+        # CI's came after 861 ticks): at most 201 states outstanding for the recorder, far
+        # fewer than the histories (1,000) hold.
         states = len(probe.received["/joint_states"])
         last = probe.received["/recorder/recorded"][-1].clock
         taken = round((last.sec * 10**9 + last.nanosec) / 1e6)     # steps of 1 ms
-        assert states <= taken + 200 + 1 and states < 1000, (states, taken)
+        assert states - taken <= 200 + 1, (states, taken)
     finally:
         procs["recorder"].signal(signal.SIGCONT)
     for name, p in procs.items():
