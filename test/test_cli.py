@@ -132,6 +132,15 @@ def test_paper_command_runs_studies_through_the_graph(graph, tmp_path):
     assert "Section 4.1" in md and "Section 4.2: SMC vs FSMC, T_s = 1 ms" in md, md
 
 
+def test_paper_only_matching_nothing_is_an_error(tmp_path):
+    """A misspelt --only had run nothing and written an empty report, exit 0."""
+    r = cli("paper", "--out", str(tmp_path / "p"), "--only", "s43")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert r.stderr.startswith("uw-manipulator paper: error: --only s43 matches none of the "
+                               "paper's runs: s41_no_water, "), r.stderr
+    assert not (tmp_path / "p").exists()
+
+
 def test_a_run_commands_heap_is_frozen_once_its_watcher_is_up():
     """What `run`/`paper` made before the graph steps (imports, the watcher's rclpy) is frozen:
     the full collection as a run ends does not walk it.  In a fresh interpreter (the freeze is

@@ -253,6 +253,9 @@ def cmd_paper(args) -> int:
     out = Path(args.out)
     bags_dir, logs_dir = out / "bags", out / "logs"
     runs = [r for r in PAPER_RUNS if not args.only or any(o in r[0] for o in args.only)]
+    if not runs:
+        raise CliError(f"--only {' '.join(args.only)} matches none of the paper's runs: "
+                       f"{', '.join(n for n, _, _ in PAPER_RUNS)}")
     existing = [n for n, _, _ in runs if (bags_dir / n).exists()]
     if existing and not args.force:
         raise CliError(f"{bags_dir} already holds {', '.join(existing)}; use a new --out or "
