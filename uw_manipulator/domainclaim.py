@@ -58,7 +58,7 @@ def rcl_domain_id(text: str) -> int:
     ``0226`` as 226 while the nodes joined 150, where another graph ran unclaimed."""
     t = text.lstrip(" \t\n\v\f\r")
     sign = 1
-    if t[:1] in "+-" and t:
+    if t and t[0] in "+-":
         sign, t = (-1 if t[0] == "-" else 1), t[1:]
     if t[:2].lower() == "0x" and t[2:3] and t[2] in "0123456789abcdefABCDEF":
         base, t = 16, t[2:]

@@ -114,6 +114,12 @@ def publisher_node(info) -> str:
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
+def publisher_names(infos) -> str:
+    """The nodes behind ``TopicEndpointInfo``s, one entry per publisher (two graphs of one kind
+    have the same node names: "/plant, /plant" says two where a set said one)."""
+    return ", ".join(sorted(publisher_node(i) for i in infos))
+
+
 #: The reader (:mod:`uw_manipulator.serialized`) of each type the nodes send or take as bytes.
 _READERS = {JointState: serialized.joint_state, JointTrajectory: serialized.joint_trajectory,
             Float64MultiArray: serialized.float64_multiarray, ClockMsg: serialized.stamp_ns}
@@ -345,10 +351,9 @@ class SchemaNode(Node):
             if not since:
                 since.append(time.monotonic())
             if time.monotonic() - since[0] >= SOLE_SOURCE_GRACE_S:
-                nodes = sorted({publisher_node(i) for i in infos})
                 raise NodeFinished(
                     1, f"error: {what} from {len(infos)} publishers on {sub.topic_name} "
-                       f"({', '.join(nodes)}): another graph shares ROS_DOMAIN_ID "
+                       f"({publisher_names(infos)}): another graph shares ROS_DOMAIN_ID "
                        f"{self.context.get_domain_id()}; give each graph its own domain")
         self.wall_timer(SOURCE_CHECK_S, check)
 

@@ -28,7 +28,8 @@ from uw_manipulator.nodes._common import (CLOCK_TOPIC, CMD_TOPIC, DATA_QOS, LATC
                                           NAME_DISCOVERY_S, REF_TOPIC, SOLE_SOURCE_GRACE_S,
                                           STATE_TOPIC, NodeFinished, SchemaNode, StartupError,
                                           command_message, encoder, fixed_reader, name_unknown,
-                                          publisher_node, run_node, state_message)
+                                          publisher_names, publisher_node, run_node,
+                                          state_message)
 from uw_manipulator.simtime import set_stamp, steps_for
 from uw_manipulator.simulator import PlantStepper
 
@@ -295,12 +296,10 @@ class PlantNode(SchemaNode):
             return
         self.contested_since = self.contested_since or now
         if now - self.contested_since >= self.values["controller_grace"]:
-            # Every publisher, not each name once: two graphs of one kind have the same names.
-            nodes = sorted(publisher_node(i) for i in
-                           self.get_publishers_info_by_topic(self.cmd_sub.topic_name))
+            infos = self.get_publishers_info_by_topic(self.cmd_sub.topic_name)
             raise NodeFinished(1, f"error: {n_pub} publishers on {self.cmd_sub.topic_name} "
-                                  f"({', '.join(nodes)}); lockstep needs exactly one controller"
-                                  " (another graph may share ROS_DOMAIN_ID "
+                                  f"({publisher_names(infos)}); lockstep needs exactly one "
+                                  "controller (another graph may share ROS_DOMAIN_ID "
                                   f"{self.context.get_domain_id()}: give each graph its own)")
 
     def check_sole_source(self):
@@ -567,9 +566,7 @@ class PlantNode(SchemaNode):
         if not self.lockstep:
             self.fresh = self.fresh or tau is not None
             return
-        if not self.started:
-            return
-        self.tau = self.last_valid.copy()
+        self.tau = self.last_valid.copy()       # asked_for: started, and a state waits
         self.advance()
 
     def asked_for(self, seq: int | None) -> bool:
@@ -588,12 +585,13 @@ class PlantNode(SchemaNode):
             if self.started:
                 self.drop_command("no state waits for one")
             return False
-        if (self.last_cmd_seq is not None and seq is not None and seq != self.last_cmd_seq + 1
-                and self.cmd_sub.get_publisher_count() > 1):
-            self.drop_command(f"it does not continue our controller's commands (number {seq} "
-                              f"after {self.last_cmd_seq}) while "
-                              f"{self.cmd_sub.get_publisher_count()} publishers share the topic")
-            return False
+        if self.last_cmd_seq is not None and seq is not None and seq != self.last_cmd_seq + 1:
+            n_pub = self.cmd_sub.get_publisher_count()
+            if n_pub > 1:
+                self.drop_command(f"it does not continue our controller's commands (number "
+                                  f"{seq} after {self.last_cmd_seq}) while {n_pub} publishers "
+                                  "share the topic")
+                return False
         self.last_cmd_seq = seq
         return True
 
