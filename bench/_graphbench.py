@@ -52,8 +52,8 @@ class StateWatch:
         from uw_manipulator.nodes._spin import WaitLoop
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        # Our nodes' discovery timing (announcements every 0.5 s, not Fast DDS's 3 s): a plant
-        # that waits for this watch would otherwise wait up to 3 s for it to show.
+        # Our nodes' discovery timing (50 ms apart at first, then every 0.5 s; Fast DDS: 3 s):
+        # a plant that waits for this watch would otherwise wait up to 3 s for it to show.
         from uw_manipulator.nodes._boot import use_fastdds_profile
         use_fastdds_profile()
         self.context = Context()

@@ -48,7 +48,6 @@ def main(argv=None) -> int:
     from uw_manipulator.paths import SERVER_ENV
 
     paper = str(REPO / "config" / "paper.yaml")
-    watch = StateWatch()
     print("| command | first step after start (seen by our watch) | first step after start "
           "(the plant's log) | exit after last step | wall |\n|---|---|---|---|---|")
     with tempfile.TemporaryDirectory(prefix="uw-startup-", dir="/tmp") as d:
@@ -77,11 +76,16 @@ def main(argv=None) -> int:
                 bag = (["--bag", str(Path(d) / f"bag{runs.index((label, extra))}_{k}")]
                        if extra is None else extra)
                 logs = Path(d) / f"logs{runs.index((label, extra))}_{k}"
+                # A new watch for every run, made just before it: one made once would
+                # have stopped announcing itself often (_boot) by the later runs, whose plant
+                # would then wait up to 0.5 s longer for it than for any node of its own.
+                watch = StateWatch()
                 t_start = time.time()
                 r = run_and_watch(cli("run", "--controller", "fsmc", "--params", paper,
                                       "--params", str(watched), "--duration", "1", *bag,
                                       "--log-dir", str(logs)),
                                   watch)
+                watch.close()
                 logged.append(plant_stepping_at(logs / "plant.log") - t_start)
                 if server is not None:
                     time.sleep(3.5)                 # the server's next handler gets ready
@@ -92,7 +96,6 @@ def main(argv=None) -> int:
                 walls.append(r["exit"])
             print(f"| `uw-manipulator {label} --controller fsmc --duration 1` | {fmt(firsts)} | "
                   f"{fmt(logged)} | {fmt(stops)} | {fmt(walls)} |", flush=True)
-        watch.close()
         for label in ("simulate", "simulate, warm server") if args.server else ("simulate",):
             os.environ[SERVER_ENV] = sock if "server" in label else ""
             walls = []

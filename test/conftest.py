@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 
 from uw_manipulator.model import ArmModel
+from uw_manipulator.nodes import _boot
 from uw_manipulator.params import ArmParams
 
 
 # DDS participants this test process creates itself stay on this machine, like the nodes'.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# ... and announce themselves as the nodes do (_boot): a probe made before the graph it
+# watches is otherwise seen by the graph's nodes only at Fast DDS's periodic announcement (3 s).
+_boot.use_fastdds_profile()
 
 #: The repository checkout (tests run against the installed package, which lives elsewhere).
 REPO = Path(__file__).resolve().parent.parent

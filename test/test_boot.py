@@ -152,3 +152,25 @@ sys.argv = ['_boot', 'trajectory']
 runpy.run_module('uw_manipulator.nodes._boot', run_name='__main__', alter_sys=True)
 """, env=graph_env(next_domain()))
     assert r.returncode == 0 and "trajectory" not in r.stdout + r.stderr, r.stdout + r.stderr
+
+
+def test_fast_dds_parses_the_nodes_profile():
+    """A node's participant starts with our profile, and Fast DDS takes it: a malformed one is
+    only logged (XMLPARSER Error), and the graph then runs on Fast DDS's defaults, where the
+    plant waits up to 3 s for a participant older than itself (the recorder, the monitor)."""
+    env = graph_env(next_domain())
+    env.pop(_boot.PROFILE_ENV, None)        # the test process's own (conftest) is the same file
+    r = _exit_code("""
+import os
+import rclpy
+from uw_manipulator.nodes import _boot
+_boot.use_fastdds_profile()
+print(os.environ[_boot.PROFILE_ENV])
+rclpy.init()
+node = rclpy.create_node('profile_check')
+node.destroy_node()
+rclpy.shutdown()
+""", env=env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.strip() == str(_boot.fastdds_profile())
+    assert "XMLPARSER" not in r.stderr and "Error" not in r.stderr, r.stderr

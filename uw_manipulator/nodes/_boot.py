@@ -7,9 +7,12 @@ This module, which imports only the standard library, makes such a signal a clea
 
 Process-wide settings made here, before rclpy starts Fast DDS:
 
-* A participant announces itself 10 times, 50 ms apart, at start (Fast DDS: 5, 100 ms apart),
-  then every 0.5 s (Fast DDS: 3 s).  A lost first announcement used to leave a node unseen by
-  its peers for up to 3 s; a graph's start-up waits for the slowest pair.
+* A participant announces itself every 50 ms for its first 10 s (Fast DDS: 5 times, 100 ms
+  apart), then every 0.5 s (Fast DDS: 3 s).  A participant learns of an older one only from
+  that one's next announcement, and a graph's start-up waits for the slowest pair: the
+  recorder, forked first, the progress monitor and a test's probe come up 0.5-1 s before the
+  plant, which waited up to 0.5 s for each of them (0.25-0.65 s a run in the median) when they
+  announced themselves 10 times only.  Twenty small packets a second cost no measurable speed.
 
 * Reliable writers send their periodic heartbeat every 100 ms instead of Fast DDS's 3 s (a
   profile file, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one already).  A reader
@@ -30,7 +33,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-#: Fast DDS XML profile: the default data writer's heartbeat period, 100 ms.
+#: Fast DDS XML profile: the participant's announcements, and the default data writer's
+#: heartbeat period, 100 ms.
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="uw_manipulator_participant" is_default_profile="true">
@@ -39,7 +43,7 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
         <discovery_config>
           <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
           <initialAnnouncements>
-            <count>10</count>
+            <count>200</count>
             <period><sec>0</sec><nanosec>50000000</nanosec></period>
           </initialAnnouncements>
         </discovery_config>
