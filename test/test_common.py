@@ -21,3 +21,38 @@ def test_a_slow_teardown_says_where_its_time_went():
     assert slow_teardown("plant", phases) == ("[plant] teardown took 3.75 s: predecessors "
                                               "0.10 s, clean-up 0.05 s, acknowledgements 3.60 s")
     assert slow_teardown("plant", phases[:3] + [("", 10.9)]) is None
+
+
+def test_parameters_fixed_at_start_are_read_only():
+    """The descriptors say which parameters may change while the node runs, and rclpy holds
+    to them: ``plant``'s disturbance, declared empty and then given its value, too."""
+    import rclpy
+    from graphutil import next_domain
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from uw_manipulator.nodes._common import SchemaNode
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=next_domain())
+    try:
+        node = SchemaNode("plant", context=ctx, start_parameter_services=False)
+        try:
+            for name in ("dt", "disturbance", "mode"):
+                d = node.describe_parameter(name)
+                assert d.read_only and "restart" in d.description, (name, d)
+            assert node.get_parameter("disturbance").value == []
+            runtime = [n for n, p in node._schema.items() if p.runtime]
+            assert runtime, "the plant has parameters that may change at runtime"
+            for name in runtime:
+                assert not node.describe_parameter(name).read_only, name
+            r = node.set_parameters([Parameter("dt", value=1e-4)])[0]
+            assert not r.successful and "read-only" in r.reason, r.reason
+            assert node.get_parameter("dt").value == 1e-3
+            name = runtime[0]
+            r = node.set_parameters([Parameter(name, value=node.get_parameter(name).value)])[0]
+            assert r.successful, r.reason
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

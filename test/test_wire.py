@@ -9,7 +9,7 @@ import pytest
 import rclpy
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import serialize_message
@@ -217,7 +217,17 @@ def test_runtime_parameter_changes(graph, ros):
     assert not bad.successful and "'epsilon'" in bad.reason and "[0, 1e+12]" in bad.reason
     unsafe = _set(node, ex, "fsmc_controller", "dt",
                   ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1e-4))
-    assert not unsafe.successful and "restart" in unsafe.reason
+    assert not unsafe.successful and "read-only" in unsafe.reason, unsafe.reason
+    # What `ros2 param describe` and rqt_reconfigure show: a parameter fixed at start is
+    # read-only, and its description says how to change it.
+    desc = node.create_client(DescribeParameters, "/fsmc_controller/describe_parameters")
+    assert desc.wait_for_service(timeout_sec=30)
+    fut = desc.call_async(DescribeParameters.Request(names=["dt", "epsilon"]))
+    assert spin_until(ex, fut.done, 30)
+    dt, eps = fut.result().descriptors
+    assert dt.read_only and "restart" in dt.description, dt
+    assert dt.floating_point_range[0].to_value == 1.0
+    assert not eps.read_only and "restart" not in eps.description, eps
     cli = node.create_client(GetParameters, "/fsmc_controller/get_parameters")
     assert cli.wait_for_service(timeout_sec=30)
     fut = cli.call_async(GetParameters.Request(names=["epsilon"]))

@@ -86,9 +86,14 @@ class NodeFinished(Exception):
         self.code = code
 
 
-def _descriptor(p: config.Param) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=f"{p.description}. Allowed: {p.allowed()}",
-                            read_only=False)
+def _descriptor(p: config.Param, read_only: bool | None = None) -> ParameterDescriptor:
+    """The ROS descriptor of ``p``: its description and range, read-only unless a change
+    while the node runs is safe (``ros2 param describe`` and rqt_reconfigure show it so, and
+    rclpy refuses the change)."""
+    read_only = not p.runtime if read_only is None else read_only
+    fixed = "" if not read_only else " Fixed while the node runs: restart it to change it."
+    d = ParameterDescriptor(description=f"{p.description}. Allowed: {p.allowed()}.{fixed}",
+                            read_only=read_only)
     if p.kind == "double" and p.lo is not None and p.hi is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(p.lo),
                                                      to_value=float(p.hi), step=0.0)]
@@ -193,9 +198,12 @@ class SchemaNode(Node):
                 raise StartupError(str(exc)) from None
             if p.kind == "double_array" and not values[name]:
                 # An empty list has no inferable type: declare the type, then set the value.
-                self.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, _descriptor(p),
-                                       ignore_override=True)
+                self.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY,
+                                       _descriptor(p, read_only=False), ignore_override=True)
                 self.set_parameters([Parameter(name, Parameter.Type.DOUBLE_ARRAY, [])])
+                fixed = _descriptor(p)
+                fixed.type = Parameter.Type.DOUBLE_ARRAY.value   # set_descriptor checks it
+                self.set_descriptor(name, fixed)
             else:
                 self.declare_parameter(name, _to_ros(p, values[name]), _descriptor(p),
                                        ignore_override=True)
@@ -248,12 +256,7 @@ class SchemaNode(Node):
                 return SetParametersResult(successful=False,
                                            reason=f"'{prm.name}' is not a parameter of "
                                                   f"{self.get_name()}")
-            if not spec.runtime:
-                return SetParametersResult(
-                    successful=False,
-                    reason=f"'{prm.name}' cannot change while {self.get_name()} runs "
-                           "(it fixes the model or the sampled-data structure); restart the "
-                           "node with the new value")
+            # The others are read-only (_descriptor): rclpy refused them before this call.
             try:
                 changes[prm.name] = spec.check(_from_ros(prm.value))
             except config.ParameterError as exc:
