@@ -479,6 +479,35 @@ def test_a_replay_of_some_topics_still_publishes_the_bags_clock(graph, recorded,
         in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+def test_a_looped_replay_does_not_end_the_nodes_that_follow_the_plant(graph, recorded):
+    """``loop``: the bag's plant/finished is held back, for a loop never ends; replayed at the
+    end of the first pass, it stopped every node with ``stop_with_plant`` (here a trajectory
+    following the bag's /clock)."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Bool
+
+    traj = graph.node("trajectory")
+    probe = graph.probe()
+    probe.subscribe("/clock", Clock)
+    probe.subscribe("/plant/finished", Bool, latched=True)
+    player = graph.node("player", "-p", f"bag:={recorded}", "-p", "loop:=true", "-p",
+                        "rate:=2.0", "-p", "topics:=['/clock','/plant/finished']", "-p",
+                        "wait_for_subscribers:=2")
+    ticks = len(read_run(recorded).t)               # /clock messages in one pass, at least
+    assert probe.spin_until(lambda: len(probe.received["/clock"]) >= 3 * ticks
+                            or player.popen.poll() is not None
+                            or traj.popen.poll() is not None, 120), player.text()
+    probe.drain()
+    assert probe.received["/plant/finished"] == []
+    assert player.popen.poll() is None and traj.popen.poll() is None, \
+        traj.text() + player.text()
+    assert "plant finished" not in traj.text(), traj.text()
+    assert "(without /plant/finished: a loop does not end)" in player.text(), player.text()
+    for p in (player, traj):
+        p.signal(signal.SIGINT)
+        assert p.wait(30) == 0, p.text()
+
+
 def test_report_from_bags(recorded, tmp_path):
     from uw_manipulator.report import load_bags, make_report
     out = tmp_path / "rep"

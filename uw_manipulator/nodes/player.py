@@ -15,6 +15,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
+from uw_manipulator import names
 from uw_manipulator.bag import BagError, bag_file, channel_info, iter_messages
 from uw_manipulator.simtime import set_stamp
 from uw_manipulator.nodes._common import (CLOCK_TOPIC, NodeFinished, SchemaNode, StartupError,
@@ -81,13 +82,19 @@ class PlayerNode(SchemaNode):
         self.has_clock = any(t == CLOCK_TOPIC for t, _, _ in chans)
         if v["publish_clock"] and not self.has_clock:
             self.pubs[CLOCK_TOPIC] = self.create_publisher(Clock, CLOCK_TOPIC, 10)
+        # A loop never ends: the plant's end-of-run flag, replayed at the end of each pass,
+        # would stop every node that follows it (stop_with_plant) after the first one.
+        self.held_back = {t for t in self.pubs if v["loop"] and
+                          t.endswith("/" + names.plant_finished_relative())}
         self.published = 0
         self.passes = 0
         self.t_wait = time.monotonic()
         self.messages = None
         self.timer = self.wall_timer(0.001, self.tick)
-        self.get_logger().info(f"playing {self.file} at rate {v['rate']:g}"
-                               + (" in a loop" if v["loop"] else ""))
+        self.get_logger().info(
+            f"playing {self.file} at rate {v['rate']:g}" + (" in a loop" if v["loop"] else "")
+            + (f" (without {', '.join(sorted(self.held_back))}: a loop does not end)"
+               if self.held_back else ""))
 
     def ready(self) -> bool:
         v = self.values
@@ -122,7 +129,7 @@ class PlayerNode(SchemaNode):
             topic, _, t, data = self.pending
             if self.t0_bag is None:
                 self.t0_bag = t
-            if t - self.t0_bag < self.skip_ns:
+            if t - self.t0_bag < self.skip_ns or topic in self.held_back:
                 self.pending = None
                 continue
             due = self.t0_wall + (t - self.t0_bag - self.skip_ns) / 1e9 / v["rate"]
