@@ -6,6 +6,7 @@ loaded (this one has), and a fork from pytest's own process is best avoided.
 """
 
 import json
+import os
 import subprocess
 import sys
 
@@ -117,7 +118,11 @@ from uw_manipulator.stopsignals import STOP_SIGNALS
 def child(req):                     # stands in for the recorder: stops at SIGTERM, exit 0
     signal.signal(signal.SIGTERM, lambda *a: os._exit(0))
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
-    time.sleep(30)
+    # Short waits, as a node's: a signal that lands between Python's last look at its
+    # signals and the sleep's system call is seen only when that call returns (it made
+    # one run in ten take 30 s).
+    for _ in range(300):
+        time.sleep(0.1)
     os._exit(3)
 
 def numerics():                     # the launcher stops the graph while numba loads
@@ -150,3 +155,28 @@ def test_a_stop_during_the_preload_reports_the_nodes_forked_early():
     events = lines[:-1]
     assert [e.get("started") for e in events if "started" in e] == ["recorder"]
     assert {"exited": "recorder", "code": 0} in events, events
+
+
+ORPHAN_PROBE = TAKEN_DOWN_PROBE.replace("""os.dup2(r, 0)""", """os.dup2(r, 0)
+out_r, out_w = os.pipe()            # the launcher's end of our stdout: gone (it was killed)
+os.close(out_r)
+os.dup2(out_w, 1)
+result = os.fdopen(int(os.environ['RESULT_FD']), 'w')""").replace(
+    "print(json.dumps({'code': code}))",
+    "result.write(json.dumps({'code': code}))\nresult.flush()")   # frozen (preload): no finalizer
+
+
+def test_a_zygote_whose_launcher_was_killed_takes_its_nodes_down_quietly():
+    """A launcher killed with SIGKILL: the kernel sends the zygote SIGTERM (parent death
+    signal), and what the zygote would tell the launcher meets a closed pipe.  It takes its
+    nodes down and waits for them all the same, with no BrokenPipeError traceback in its log."""
+    r_fd, w_fd = os.pipe()
+    r = subprocess.run([sys.executable, "-P", "-c", ORPHAN_PROBE], capture_output=True,
+                       text=True, timeout=60, pass_fds=(w_fd,),
+                       env={**os.environ, "RESULT_FD": str(w_fd)})
+    os.close(w_fd)
+    with os.fdopen(r_fd) as fh:
+        got = fh.read()
+    assert r.returncode == 0 and "Traceback" not in r.stderr and "Broken" not in r.stderr, \
+        r.stderr
+    assert json.loads(got) == {"code": 0}

@@ -117,8 +117,16 @@ def warm_inspect_cache() -> None:
 
 
 def emit(event: dict) -> None:
-    sys.stdout.write(json.dumps(event) + "\n")
-    sys.stdout.flush()
+    """Tell the launcher (a line of JSON on our stdout)."""
+    try:
+        sys.stdout.write(json.dumps(event) + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # The launcher is gone (killed): nobody to tell, but the nodes are still taken down
+        # and waited for.  What is left in the buffer goes nowhere, at exit too.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def child(request: dict) -> None:
