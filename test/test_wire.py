@@ -341,3 +341,22 @@ def test_a_reloaded_parameter_dump_raises_no_warning(graph, tmp_path):
     p.signal(signal.SIGINT)
     assert p.wait(30) == 0
     assert "ignoring parameters" not in p.text(), p.text()
+
+
+def test_a_node_whose_predecessor_never_leaves_names_it_and_exits_0(graph):
+    """The end of a run: a trajectory leaves after the plant has gone from the graph, waiting
+    at most 3 s; a plant that stays (here a probe of that name, which announced the end)
+    does not keep it, and its log says whose departure never showed."""
+    from std_msgs.msg import Bool
+
+    from uw_manipulator.nodes._common import LATCHED_QOS
+
+    plant = graph.probe(name="plant")
+    finished = plant.node.create_publisher(Bool, "/plant/finished", LATCHED_QOS)
+    traj = graph.node("trajectory")
+    assert traj.wait_for("trajectory section", 60), traj.text()
+    finished.publish(Bool(data=True))
+    assert plant.spin_until(lambda: traj.popen.poll() is not None, 60), traj.text()
+    assert traj.wait() == 0, traj.text()
+    assert "[trajectory] still in the graph 3 s after the end: /plant" in traj.text(), \
+        traj.text()

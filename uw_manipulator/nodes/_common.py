@@ -439,9 +439,17 @@ class SchemaNode(Node):
             r = names.stop_rank(name)
             return namespace == ns and r is not None and r < rank
         if grace is None:
-            _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S, serve, give_up)
+            timed_out = not _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S,
+                                                  serve, give_up) and not (give_up and give_up())
         else:
-            _spin.follow_out(self, before_us, grace, timeout, DEPARTURE_SETTLE_S, serve, give_up)
+            timed_out = _spin.follow_out(self, before_us, grace, timeout, DEPARTURE_SETTLE_S,
+                                         serve, give_up) == "timeout"
+        if timed_out:
+            # Rare (about one run in 50-100): the log says whose departure never showed.
+            left = sorted(f"{n_ns.rstrip('/')}/{n}" for n, n_ns in
+                          self.get_node_names_and_namespaces() if before_us(n, n_ns))
+            print(f"[{self.get_name()}] still in the graph {timeout:g} s after the end: "
+                  f"{', '.join(left) or 'none any more'}", file=sys.stderr, flush=True)
 
     def wait_for_acks(self, timeout: float, serve=None, give_up=None) -> list[str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
