@@ -354,7 +354,8 @@ RECORDER = [
 PLAYER = [
     Param("bag", "", "bag directory (or .mcap file) to replay"),
     Param("rate", 1.0, "playback speed factor", "", 0, 1e6, True),
-    Param("loop", False, "start again at the end"),
+    Param("loop", False, "start again at the end, without the bag's plant/finished (a loop "
+          "does not end: the nodes that stop with the plant keep running)"),
     Param("topics", [""], "topics to replay; [''] replays all"),
     Param("start", 0.0, "skip this much of the bag", "s", 0, 1e9),
     Param("publish_clock", True, "publish /clock from the bag's /clock messages (or log "
