@@ -113,6 +113,46 @@ def test_another_user_is_refused_too(monkeypatch):
         shutil.rmtree(shared)
 
 
+def test_a_holder_that_could_not_write_its_name_is_named_by_the_kernel(monkeypatch):
+    """Another user's lock file with mode 0644 opens read-only: its claimant holds the lock
+    but cannot write who it is, and the text there is an earlier holder's.  The refusal names
+    the process the kernel says holds the lock, not that stale pid."""
+    if os.getuid() != 0:
+        pytest.skip("needs root, to run the claimant as another user")
+    shared = Path(tempfile.mkdtemp(prefix="uw_claims_", dir="/tmp"))
+    shared.chmod(0o1777)
+    monkeypatch.setattr(domainclaim, "LOCK_DIR", shared)
+    lock = domainclaim.claim_path(4)
+    lock.write_text("pid 999999999: an old run\n")
+    lock.chmod(0o644)                       # root's, not writable for the claimant below
+    ready_r, ready_w = os.pipe()
+    release_r, release_w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                            # the claimant, as nobody: no pytest from here on
+        try:
+            os.setgid(65534)
+            os.setuid(65534)
+            with claimed([4], "nobody's run"):
+                os.write(ready_w, b"claimed")
+                os.read(release_r, 1)
+        except BaseException as exc:        # noqa: BLE001 - reported to the parent
+            os.write(ready_w, f"child failed: {exc!r}".encode())
+        os._exit(0)
+    try:
+        os.close(ready_w)
+        assert os.read(ready_r, 200) == b"claimed"
+        assert lock.read_text() == "pid 999999999: an old run\n"     # it could not write
+        with pytest.raises(DomainBusy) as err:
+            with claimed([4], "root's run"):
+                pytest.fail("the block ran on a busy domain")
+        assert f"(pid {pid}: " in str(err.value) and "999999999" not in str(err.value), \
+            str(err.value)
+    finally:
+        os.write(release_w, b"x")
+        os.waitpid(pid, 0)
+        shutil.rmtree(shared)
+
+
 def test_no_claim_where_no_lock_file_can_be_made_is_said(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(domainclaim, "LOCK_DIR", tmp_path / "missing")
     with claimed([4], "x"):

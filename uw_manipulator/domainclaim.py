@@ -123,15 +123,42 @@ def _open(path: Path) -> int:
     raise PermissionError(errno.EACCES, "cannot open", str(path))
 
 
+def _lock_holders(fd: int) -> set[int]:
+    """The pids the kernel names as holding a flock on ``fd``'s file (``/proc/locks``)."""
+    st = os.fstat(fd)
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    pids = set()
+    with contextlib.suppress(OSError):
+        with open("/proc/locks") as fh:
+            for line in fh:
+                f = line.split()
+                if len(f) >= 6 and f[1] == "FLOCK" and f[5] == dev and f[4].isdigit():
+                    pids.add(int(f[4]))
+    return pids
+
+
 def _holder(fd: int) -> str:
-    """What the holder wrote (it writes just after it locks: read again briefly if empty)."""
+    """Who holds the claim: what the holder wrote (it writes just after it locks: read again
+    briefly if empty), unless the kernel names another process.  A holder that could open the
+    file only read-only (another user's, mode 0644) wrote nothing, and the text there is an
+    earlier holder's, long gone."""
+    text = ""
     for _ in range(5):
         with contextlib.suppress(OSError):
             text = os.pread(fd, 512, 0).decode(errors="replace").strip()
             if text:
-                return text
+                break
         time.sleep(0.01)
-    return ""
+    holders = _lock_holders(fd)
+    written = text.split(":", 1)[0].removeprefix("pid ").strip()
+    if not holders or (written.isdigit() and int(written) in holders):
+        return text
+    pid = min(holders)
+    with contextlib.suppress(OSError):
+        args = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+        cmd = " ".join(os.path.basename(a) if k < 2 else a for k, a in enumerate(args) if a)
+        return f"pid {pid}: {cmd[:160]}"
+    return f"pid {pid}"
 
 
 @contextlib.contextmanager
