@@ -80,12 +80,14 @@ def main(argv=None) -> int:
                 # have stopped announcing itself often (_boot) by the later runs, whose plant
                 # would then wait up to 0.5 s longer for it than for any node of its own.
                 watch = StateWatch()
-                t_start = time.time()
-                r = run_and_watch(cli("run", "--controller", "fsmc", "--params", paper,
-                                      "--params", str(watched), "--duration", "1", *bag,
-                                      "--log-dir", str(logs)),
-                                  watch)
-                watch.close()
+                try:
+                    t_start = time.time()
+                    r = run_and_watch(cli("run", "--controller", "fsmc", "--params", paper,
+                                          "--params", str(watched), "--duration", "1",
+                                          *bag, "--log-dir", str(logs)),
+                                      watch)
+                finally:
+                    watch.close()
                 logged.append(plant_stepping_at(logs / "plant.log") - t_start)
                 if server is not None:
                     time.sleep(3.5)                 # the server's next handler gets ready

@@ -165,12 +165,13 @@ import os
 import rclpy
 from uw_manipulator.nodes import _boot
 _boot.use_fastdds_profile()
-print(os.environ[_boot.PROFILE_ENV])
+print('profile:', os.environ[_boot.PROFILE_ENV], flush=True)
 rclpy.init()
 node = rclpy.create_node('profile_check')
 node.destroy_node()
 rclpy.shutdown()
 """, env=env)
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.strip() == str(_boot.fastdds_profile())
-    assert "XMLPARSER" not in r.stderr and "Error" not in r.stderr, r.stderr
+    out = r.stdout + r.stderr                 # Fast DDS logs its parse errors on stdout
+    assert r.returncode == 0, out
+    assert f"profile: {_boot.fastdds_profile()}\n" in r.stdout, out
+    assert "XMLPARSER" not in out and "Error" not in out, out

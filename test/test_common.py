@@ -49,6 +49,9 @@ def test_parameters_fixed_at_start_are_read_only():
             r = node.set_parameters([Parameter("dt", value=1e-4)])[0]
             assert not r.successful and "read-only" in r.reason, r.reason
             assert node.get_parameter("dt").value == 1e-3
+            # The node's own check behind rclpy's, for a parameter declared otherwise.
+            r = node._on_set_parameters([Parameter("dt", value=1e-4)])
+            assert not r.successful and "restart" in r.reason, r.reason
             name = runtime[0]
             r = node.set_parameters([Parameter(name, value=node.get_parameter(name).value)])[0]
             assert r.successful, r.reason

@@ -157,6 +157,8 @@ def test_a_stop_during_the_preload_reports_the_nodes_forked_early():
     assert {"exited": "recorder", "code": 0} in events, events
 
 
+assert "os.dup2(r, 0)" in TAKEN_DOWN_PROBE and "print(json.dumps({'code': code}))" in \
+    TAKEN_DOWN_PROBE                        # what ORPHAN_PROBE changes
 ORPHAN_PROBE = TAKEN_DOWN_PROBE.replace("""os.dup2(r, 0)""", """os.dup2(r, 0)
 out_r, out_w = os.pipe()            # the launcher's end of our stdout: gone (it was killed)
 os.close(out_r)

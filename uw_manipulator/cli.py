@@ -442,7 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("replay", help="republish a bag with its /clock")
     sp.add_argument("bag", metavar="BAG")
     sp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
-    sp.add_argument("--loop", action="store_true", help="start again at the end")
+    sp.add_argument("--loop", action="store_true",
+                    help="start again at the end, without the bag's plant/finished (a loop "
+                         "does not end: the nodes that stop with the plant keep running)")
     sp.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
     sp.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
     sp.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",

@@ -31,6 +31,7 @@ import os
 import signal
 import sys
 import tempfile
+import zlib
 from pathlib import Path
 
 #: Fast DDS XML profile: the participant's announcements, and the default data writer's
@@ -61,8 +62,10 @@ PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
 
 def fastdds_profile() -> Path:
-    """The profile file (written once per user in the temporary directory)."""
-    path = Path(tempfile.gettempdir()) / f"uw_manipulator_fastdds_{os.getuid()}.xml"
+    """The profile file (written once per user and content in the temporary directory: two
+    versions of the package running at once must not rewrite each other's)."""
+    tag = f"{zlib.crc32(FASTDDS_PROFILE.encode()):08x}"
+    path = Path(tempfile.gettempdir()) / f"uw_manipulator_fastdds_{os.getuid()}_{tag}.xml"
     if not path.exists() or path.read_text() != FASTDDS_PROFILE:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(FASTDDS_PROFILE)

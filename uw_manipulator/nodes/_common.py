@@ -114,9 +114,14 @@ def _from_ros(value):
     return list(value) if isinstance(value, tuple) else value
 
 
+def full_name(name: str, namespace: str) -> str:
+    """``/ns/node`` of a node's name and namespace."""
+    return f"{namespace.rstrip('/')}/{name}"
+
+
 def publisher_node(info) -> str:
     """The full name (``/ns/node``) of the node behind a ``TopicEndpointInfo``."""
-    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+    return full_name(info.node_name, info.node_namespace)
 
 
 def publisher_names(infos) -> str:
@@ -256,7 +261,13 @@ class SchemaNode(Node):
                 return SetParametersResult(successful=False,
                                            reason=f"'{prm.name}' is not a parameter of "
                                                   f"{self.get_name()}")
-            # The others are read-only (_descriptor): rclpy refused them before this call.
+            if not spec.runtime:
+                # Read-only (_descriptor), so rclpy refuses them before this call; this holds
+                # should a parameter ever be declared otherwise.
+                return SetParametersResult(
+                    successful=False,
+                    reason=f"'{prm.name}' cannot change while {self.get_name()} runs; restart "
+                           "the node with the new value")
             try:
                 changes[prm.name] = spec.check(_from_ros(prm.value))
             except config.ParameterError as exc:
@@ -445,11 +456,12 @@ class SchemaNode(Node):
             timed_out = _spin.follow_out(self, before_us, grace, timeout, DEPARTURE_SETTLE_S,
                                          serve, give_up) == "timeout"
         if timed_out:
-            # Rare (about one run in 50-100): the log says whose departure never showed.
-            left = sorted(f"{n_ns.rstrip('/')}/{n}" for n, n_ns in
+            # Rare (about one run in 100): the log says whose departure never showed.
+            left = sorted(full_name(n, n_ns) for n, n_ns in
                           self.get_node_names_and_namespaces() if before_us(n, n_ns))
             print(f"[{self.get_name()}] still in the graph {timeout:g} s after the end: "
-                  f"{', '.join(left) or 'none any more'}", file=sys.stderr, flush=True)
+                  + (", ".join(left) if left else "none, but they left only just before"),
+                  flush=True)
 
     def wait_for_acks(self, timeout: float, serve=None, give_up=None) -> list[str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has

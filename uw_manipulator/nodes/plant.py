@@ -318,7 +318,7 @@ class PlantNode(SchemaNode):
         for pub in (self.clock_pub, self.state_pub):
             infos = self.get_publishers_info_by_topic(pub.topic_name)
             if len(infos) > 1:          # ours and another (which may have our very name)
-                me = f"{self.get_namespace().rstrip('/')}/{self.get_name()}"
+                me = self.get_fully_qualified_name()
                 nodes = [publisher_node(i) for i in infos]
                 if me in nodes:
                     nodes.remove(me)

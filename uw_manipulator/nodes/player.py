@@ -1,7 +1,8 @@
 """``player``: republishes a bag with its recorded timing (scaled by ``rate``) and ``/clock``.
 
 Messages go out serialized, exactly as recorded, in their recorded order.  The bag's own
-``/clock`` messages are replayed; a bag without ``/clock`` gets one from the log times.
+``/clock`` messages are replayed; a bag without ``/clock`` gets one from the log times.  In a
+loop the plant's end-of-run flag (``.../finished``, std_msgs/Bool) is held back.
 """
 
 from __future__ import annotations
@@ -83,9 +84,11 @@ class PlayerNode(SchemaNode):
         if v["publish_clock"] and not self.has_clock:
             self.pubs[CLOCK_TOPIC] = self.create_publisher(Clock, CLOCK_TOPIC, 10)
         # A loop never ends: the plant's end-of-run flag, replayed at the end of each pass,
-        # would stop every node that follows it (stop_with_plant) after the first one.
-        self.held_back = {t for t in self.pubs if v["loop"] and
-                          t.endswith("/" + names.plant_finished_relative())}
+        # would stop every node that follows it (stop_with_plant) after the first one.  Known
+        # by its name's end and its type (a plant in a namespace or renamed has one too).
+        finished = "/" + names.FINISHED[2:]
+        self.held_back = {t for t, msgtype, _ in chans if v["loop"] and t in self.pubs
+                          and t.endswith(finished) and msgtype == names.BOOL_TYPE}
         self.published = 0
         self.passes = 0
         self.t_wait = time.monotonic()
