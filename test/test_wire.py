@@ -360,3 +360,38 @@ def test_a_node_whose_predecessor_never_leaves_names_it_and_exits_0(graph):
     assert traj.wait() == 0, traj.text()
     assert "[trajectory] still in the graph 3 s after the end: /plant" in traj.text(), \
         traj.text()
+
+
+def test_a_predecessor_whose_departure_was_lost_is_not_waited_for(graph):
+    """A node's name can outlive its endpoints in a peer's graph view (its name's removal and
+    its participant's departure both lost: the name stays until its lease ends, 20 s): once
+    its publishers, subscriptions and services have all been gone for 0.5 s, the successor
+    leaves without waiting out its 3 s, and says why."""
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Bool
+
+    from uw_manipulator.nodes._common import LATCHED_QOS
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=graph.domain)
+    try:
+        # A "plant" with no endpoint at all: what a peer sees of one whose departure was lost.
+        hollow = rclpy.create_node(
+            "plant", context=ctx, start_parameter_services=False, enable_rosout=False,
+            parameter_overrides=[Parameter("start_type_description_service", value=False)])
+        hollow.destroy_publisher(hollow._parameter_event_publisher)
+        announcer = graph.probe(name="announcer")
+        finished = announcer.node.create_publisher(Bool, "/plant/finished", LATCHED_QOS)
+        traj = graph.node("trajectory")
+        assert traj.wait_for("trajectory section", 60), traj.text()
+        assert announcer.spin_until(
+            lambda: ("plant", "/") in announcer.node.get_node_names_and_namespaces(), 60)
+        finished.publish(Bool(data=True))
+        assert announcer.spin_until(lambda: traj.popen.poll() is not None, 60), traj.text()
+        assert traj.wait() == 0, traj.text()
+        assert "[trajectory] /plant has had no endpoint for 0.5 s but its name stays in the " \
+               "graph" in traj.text(), traj.text()
+        assert "still in the graph 3 s" not in traj.text(), traj.text()
+        hollow.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

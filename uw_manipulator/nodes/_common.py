@@ -449,11 +449,17 @@ class SchemaNode(Node):
         def before_us(name, namespace):
             r = names.stop_rank(name)
             return namespace == ns and r is not None and r < rank
+
+        def lost(name, namespace):
+            print(f"[{self.get_name()}] {full_name(name, namespace)} has had no endpoint for "
+                  f"{_spin.HOLLOW_S:g} s but its name stays in the graph (its departure was "
+                  "lost): not waited for", flush=True)
+        leaving = _spin.unless_hollow(self, before_us, say=lost)
         if grace is None:
-            timed_out = not _spin.wait_until_gone(self, before_us, timeout, DEPARTURE_SETTLE_S,
+            timed_out = not _spin.wait_until_gone(self, leaving, timeout, DEPARTURE_SETTLE_S,
                                                   serve, give_up) and not (give_up and give_up())
         else:
-            timed_out = _spin.follow_out(self, before_us, grace, timeout, DEPARTURE_SETTLE_S,
+            timed_out = _spin.follow_out(self, leaving, grace, timeout, DEPARTURE_SETTLE_S,
                                          serve, give_up) == "timeout"
         if timed_out:
             # Rare (about one run in 100): the log says whose departure never showed.

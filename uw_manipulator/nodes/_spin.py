@@ -27,6 +27,7 @@ import time
 from rclpy.exceptions import InvalidHandle
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import NodeNameNonExistentError
 from rclpy.qos import HistoryPolicy
 from rclpy.subscription import Subscription
 
@@ -366,6 +367,50 @@ def spin(node, stop: SignalStop | None = None) -> None:
         loop.spin()
     finally:
         loop.destroy()
+
+
+#: A node whose publishers, subscriptions and services have all gone from the graph view this
+#: long while its name stays counts as gone (s): the removal of its name and its participant's
+#: departure were both lost, and the name would stay until the participant's lease ends (20 s;
+#: about one run in 100 of the soak waited out a successor's 3 s for one).
+HOLLOW_S = 0.5
+
+
+def has_endpoints(node, name: str, namespace: str) -> bool:
+    """Whether ``node``'s graph view shows a publisher, subscription or service of node
+    ``name`` in ``namespace``."""
+    try:
+        return bool(node.get_publisher_names_and_types_by_node(name, namespace)
+                    or node.get_subscriber_names_and_types_by_node(name, namespace)
+                    or node.get_service_names_and_types_by_node(name, namespace))
+    except NodeNameNonExistentError:
+        return False
+
+
+def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None):
+    """``leaving(name, namespace)`` for :func:`wait_until_gone` and :func:`follow_out`, but
+    false for a node that has shown no endpoint for ``hollow_s`` s while its name stays in
+    ``node``'s graph view (``say(name, namespace)`` is called once when that is decided).  A
+    node leaving as it should loses its endpoints and its name within milliseconds."""
+    since: dict[tuple, float] = {}
+    dropped: set[tuple] = set()
+
+    def still_leaving(name, namespace) -> bool:
+        if not leaving(name, namespace):
+            return False
+        key = (name, namespace)
+        if key in dropped:
+            return False
+        if has_endpoints(node, name, namespace):
+            since.pop(key, None)
+            return True
+        if time.monotonic() - since.setdefault(key, time.monotonic()) < hollow_s:
+            return True
+        dropped.add(key)
+        if say is not None:
+            say(name, namespace)
+        return False
+    return still_leaving
 
 
 def follow_out(node, leaving, grace: float, timeout: float, settle: float, idle=None,

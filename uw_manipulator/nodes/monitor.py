@@ -60,8 +60,9 @@ class RunMonitor:
         DDS participant never meets a departure being processed (see
         :func:`~uw_manipulator.nodes._spin.wait_until_gone`)."""
         ns = self.node.get_namespace()
-        _spin.wait_until_gone(self.node, lambda n, nsp: nsp == ns and
-                              names.stop_rank(n) is not None, timeout, settle)
+        ours = _spin.unless_hollow(self.node, lambda n, nsp: nsp == ns and
+                                   names.stop_rank(n) is not None)
+        _spin.wait_until_gone(self.node, ours, timeout, settle)
         self.loop.destroy()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
