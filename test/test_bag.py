@@ -508,6 +508,41 @@ def test_a_looped_replay_does_not_end_the_nodes_that_follow_the_plant(graph, rec
         assert p.wait(30) == 0, p.text()
 
 
+def test_replay_stopped_by_a_signal_exits_130(graph, recorded):
+    """``uw-manipulator replay`` is a command like the others: Ctrl-C or SIGTERM ends it with
+    exit 130 (the player node inside it ends cleanly); it had exited 0, like a node."""
+    import subprocess
+
+    from graphutil import CLI, Proc
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        log = graph.tmp / f"replay-{sig.name}.log"
+        with open(log, "w") as fh:
+            p = subprocess.Popen([*CLI, "replay", str(recorded), "--loop"], stdout=fh,
+                                 stderr=subprocess.STDOUT, env=graph.env,
+                                 start_new_session=True)
+        proc = Proc(p, log)
+        graph.procs.append(proc)
+        assert proc.wait_for("in a loop", 60), proc.text()
+        p.send_signal(sig)
+        assert p.wait(30) == 130, proc.text()
+        assert "uw-manipulator replay: interrupted" in proc.text(), proc.text()
+
+
+def test_a_player_waiting_for_subscribers_says_what_for(graph, recorded):
+    """``wait_for_subscribers``: after 2 s the player names the topics short of readers, and
+    at ``startup_timeout`` it plays without them, saying so (it had waited 30 s in silence
+    for topics no follower reads)."""
+    p = graph.node("player", "-p", f"bag:={recorded}", "-p", "wait_for_subscribers:=1",
+                   "-p", "topics:=['/joint_states']", "-p", "startup_timeout:=3.0",
+                   "-p", "rate:=8.0")
+    assert p.wait(60) == 0, p.text()
+    text = p.text()
+    assert "waiting for 1 subscriber(s) on /joint_states (at most startup_timeout=3 s" in text
+    assert "playing without 1 subscriber(s) on /joint_states after startup_timeout=3 s" in text
+    assert "played " in text, text
+
+
 def test_report_from_bags(recorded, tmp_path):
     from uw_manipulator.report import load_bags, make_report
     out = tmp_path / "rep"

@@ -195,13 +195,18 @@ def _run_claimed(args, files, plant_p, domain: int) -> int:
 
 def cmd_replay(args) -> int:
     from uw_manipulator.nodes import player
+    from uw_manipulator.nodes._common import run_node
 
     ros = ["player", "--ros-args", "-p", f"bag:={args.bag}", "-p", f"rate:={args.rate}",
            "-p", f"loop:={'true' if args.loop else 'false'}", "-p", f"start:={args.start}",
            "-p", f"wait_for_subscribers:={args.wait_for_subscribers}"]
     if args.topics:
         ros += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
-    return player.main(args=ros)
+    # The player in this process: a stop signal ends it cleanly, and the command says 130.
+    code = run_node(player.PlayerNode, args=ros, signal_code=130)
+    if code == 130:
+        print("uw-manipulator replay: interrupted", file=sys.stderr)
+    return code
 
 
 def cmd_bag_repair(args) -> int:
@@ -448,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
     sp.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
     sp.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                    help="wait until every topic has N subscribers before playing")
+                    help="wait until every topic played has N subscribers before playing (at "
+                         "most 30 s, the player's startup_timeout; with --topics only those)")
     sp.set_defaults(func=cmd_replay)
 
     sp = sub.add_parser("bag-repair", help="rewrite summary and metadata.yaml of a bag whose "

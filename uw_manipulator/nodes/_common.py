@@ -611,14 +611,15 @@ def ros_parameter_arguments(argv, fqn: str) -> tuple[list[str], list[str]]:
     return [f for f in files if f], [n for n in names_ if n]
 
 
-def run_node(factory, args=None, name: str | None = None) -> int:
+def run_node(factory, args=None, name: str | None = None, signal_code: int = 0) -> int:
     """The Jazzy init / spin / shutdown idiom, with exit codes.
 
-    0 after SIGINT/SIGTERM or a normal finish, 1 for a start-up error or a :class:`NodeFinished`
-    with code 1.  Errors print one line on stderr.  Signals are taken by
-    :class:`~uw_manipulator.nodes._spin.SignalStop`, so the node is always torn down by this
-    thread alone, after the callback it was in has finished.  A node may define
-    ``after_round()``, run after every wait of its loop.
+    0 after a normal finish, ``signal_code`` after SIGINT/SIGTERM (0 for a node; a command
+    that runs a node in its own process, as ``uw-manipulator replay`` does, gives 130), 1 for
+    a start-up error or a :class:`NodeFinished` with code 1.  Errors print one line on
+    stderr.  Signals are taken by :class:`~uw_manipulator.nodes._spin.SignalStop`, so the
+    node is always torn down by this thread alone, after the callback it was in has finished.
+    A node may define ``after_round()``, run after every wait of its loop.
     """
     if _boot.stopping():
         # A stop during the imports whose SystemExit an import swallowed (reported as an
@@ -661,7 +662,7 @@ def run_node(factory, args=None, name: str | None = None) -> int:
         if node is not None:
             code = _teardown(node, loop, code, stop, signalled)
         rclpy.try_shutdown()
-    return code
+    return signal_code if signalled and code == 0 else code
 
 
 def slow_teardown(name: str, phases, limit: float = SLOW_TEARDOWN_S) -> str | None:

@@ -44,6 +44,10 @@ def _qos(offered: str) -> QoSProfile:
                       else DurabilityPolicy.VOLATILE)
 
 
+#: A player still waiting for its subscribers this long says what for (wall s).
+WAIT_REPORT_S = 2.0
+
+
 class PlayerNode(SchemaNode):
     NODE_NAME = "player"
 
@@ -92,6 +96,7 @@ class PlayerNode(SchemaNode):
         self.published = 0
         self.passes = 0
         self.t_wait = time.monotonic()
+        self.wait_reported = False
         self.messages = None
         self.timer = self.wall_timer(0.001, self.tick)
         self.get_logger().info(
@@ -105,9 +110,20 @@ class PlayerNode(SchemaNode):
         if waited < v["startup_delay"]:
             return False
         need = v["wait_for_subscribers"]
-        if need and waited < v["startup_timeout"]:
-            return all(p.get_subscription_count() >= need for p in self.awaited)
-        return True
+        short = [p.topic_name for p in self.awaited if p.get_subscription_count() < need]
+        if not short:
+            return True
+        what = f"{need} subscriber(s) on {', '.join(short)}"
+        if waited >= v["startup_timeout"]:
+            self.get_logger().warning(f"playing without {what} after startup_timeout="
+                                      f"{v['startup_timeout']:g} s")
+            return True
+        if waited >= WAIT_REPORT_S and not self.wait_reported:
+            self.wait_reported = True
+            self.get_logger().info(f"waiting for {what} (at most startup_timeout="
+                                   f"{v['startup_timeout']:g} s; `topics` plays only those "
+                                   "named)")
+        return False
 
     def start_pass(self):
         v = self.values
