@@ -464,7 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("report", help="figures and metrics (Markdown, JSON, HTML) from bags")
     sp.add_argument("bags", nargs="+", metavar="BAG")
-    sp.add_argument("--out", default="report", metavar="DIR", help="output directory")
+    sp.add_argument("--out", default="report", metavar="DIR",
+                    help="output directory (default: report)")
     sp.add_argument("--no-animation", action="store_true", help="skip the GIF")
     sp.add_argument("--workers", type=_count, metavar="N",
                     help="processes drawing the figures (default: one per core; 1: in this "
