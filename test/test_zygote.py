@@ -182,3 +182,38 @@ def test_a_zygote_whose_launcher_was_killed_takes_its_nodes_down_quietly():
     assert r.returncode == 0 and "Traceback" not in r.stderr and "Broken" not in r.stderr, \
         r.stderr
     assert json.loads(got) == {"code": 0}
+
+
+_NUMERICS = TAKEN_DOWN_PROBE[TAKEN_DOWN_PROBE.index("def numerics():"):
+                             TAKEN_DOWN_PROBE.index("_zygote.child = child")]
+# The SIGTERM lands in a ctypes callback, as in numba's cache loading, which swallows the
+# exception.
+SWALLOWED_PROBE = TAKEN_DOWN_PROBE.replace(_NUMERICS, """def numerics():
+    import ctypes
+    CMP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p)
+
+    def cmp(a, b):
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(100):        # the handler runs here, inside the callback
+            pass
+        return 0
+    arr = (ctypes.c_int * 2)(1, 2)
+    ctypes.CDLL(None).qsort(arr, 2, ctypes.sizeof(ctypes.c_int), CMP(cmp))
+
+""")
+assert "qsort" in SWALLOWED_PROBE and "time.sleep(30)" not in SWALLOWED_PROBE
+
+
+def test_a_stop_swallowed_in_the_preload_still_takes_the_zygote_down():
+    """A SIGTERM whose exception a ctypes callback swallowed (numba loads its kernels through
+    them) still stops the zygote after that preload part: the plant is never started, and the
+    recorder forked early gets the stop and is reported."""
+    r = subprocess.run([sys.executable, "-P", "-c", SWALLOWED_PROBE], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "Exception ignored on calling ctypes callback" in r.stderr, r.stderr  # as numba's
+    lines = [json.loads(x) for x in r.stdout.strip().splitlines()]
+    assert lines[-1] == {"code": 0}
+    events = lines[:-1]
+    assert [e.get("started") for e in events if "started" in e] == ["recorder"], events
+    assert {"exited": "recorder", "code": 0} in events, events

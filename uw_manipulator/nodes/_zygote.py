@@ -321,8 +321,23 @@ class TakenDown(SystemExit):
         super().__init__(0)
 
 
+#: Set by the SIGTERM handler: numba loads its cached kernels through ctypes callbacks, and
+#: an exception raised inside one is printed and swallowed ("Exception ignored on calling
+#: ctypes callback function"), so the preload went on and the graph ran as if never stopped
+#: (a soak run interrupted at 0.7 s ran on for 16 s until the launcher's escalation).
+_taken = False
+
+
 def _taken_down(signum, frame):
+    global _taken
+    _taken = True
     raise TakenDown
+
+
+def _check_taken_down() -> None:
+    """Raise the :class:`TakenDown` that a SIGTERM meant, if something swallowed it."""
+    if _taken:
+        raise TakenDown
 
 
 def main() -> int:
@@ -338,8 +353,10 @@ def main() -> int:
     try:
         try:
             preload(PRELOAD[:1])
+            _check_taken_down()
             requests.take(0.0)      # what the launcher has sent by now: the early nodes start
             preload(PRELOAD[1:])
+            _check_taken_down()
         except TakenDown:
             raise
         except Exception as exc:
