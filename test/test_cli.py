@@ -1,5 +1,6 @@
 """`uw-manipulator simulate` from the command line."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -176,6 +177,27 @@ def test_the_command_takes_the_signals_before_it_parses_its_arguments():
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 130, (sig, out.returncode, out.stderr)
         assert "interrupted" in out.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_during_the_commands_own_imports_is_exit_130_without_a_traceback(sig):
+    """The script's module imports argparse and more before main() takes the signals: a
+    Ctrl-C there (a soak's SIGINT 0.04 s after the start) ended the interpreter with a
+    KeyboardInterrupt traceback and exit -2.  Nothing has started then: exit 130, quietly."""
+    code = ("import builtins, os, signal, sys\n"
+            "sys.argv = ['uw-manipulator', 'run', '--controller', 'smc']\n"
+            "real = builtins.__import__\n"
+            "def hooked(name, *a, **k):\n"
+            "    if name == 'argparse':\n"
+            "        os.kill(os.getpid(), int(os.environ['SIG']))   # during cli's imports\n"
+            "    return real(name, *a, **k)\n"
+            "builtins.__import__ = hooked\n"
+            "import uw_manipulator.cli\n"
+            "print('imported')\n")
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True,
+                         timeout=60, env={**os.environ, "SIG": str(int(sig))})
+    assert out.returncode == 130, (out.returncode, out.stderr)
+    assert "Traceback" not in out.stderr and "imported" not in out.stdout, out.stderr
 
 
 @pytest.mark.parametrize("with_rclpy", [True, False])

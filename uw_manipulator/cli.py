@@ -2,16 +2,30 @@
 (SMC and FSMC, Huang & Wang 2023) through ROS 2 graphs or offline; `uw-manipulator COMMAND --help`
 for each command."""
 
-from __future__ import annotations
-
-import argparse
+import _signal
 import os
-import signal
 import sys
-import time
 
-from uw_manipulator.domainclaim import MAX_DOMAIN_ID
-from uw_manipulator.names import CONTROLLERS, EXECUTABLES
+
+def _stopped_early(signum, frame):
+    """A stop signal before :func:`main` has its handlers: nothing has started yet."""
+    os._exit(0 if sys.argv[1:2] == ["node"] else 130)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "uw-manipulator":
+    # Run as the program (``python -m`` or the console script): a Ctrl-C during the imports
+    # below ended the interpreter with a KeyboardInterrupt traceback (exit -2).  First thing,
+    # through the built-in ``_signal`` (``signal`` itself takes milliseconds to import; and
+    # no ``from __future__``, which imports a module too).
+    _signal.signal(_signal.SIGINT, _stopped_early)
+    _signal.signal(_signal.SIGTERM, _stopped_early)
+
+import argparse  # noqa: E402
+import signal  # noqa: E402
+import time  # noqa: E402
+
+from uw_manipulator.domainclaim import MAX_DOMAIN_ID  # noqa: E402
+from uw_manipulator.names import CONTROLLERS, EXECUTABLES  # noqa: E402
 
 
 def _raise_interrupt(signum, frame):
