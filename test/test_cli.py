@@ -180,24 +180,57 @@ def test_the_command_takes_the_signals_before_it_parses_its_arguments():
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_stop_during_the_commands_own_imports_is_exit_130_without_a_traceback(sig):
+def test_a_stop_during_the_commands_own_imports_is_exit_130_without_a_traceback(sig,
+                                                                               tmp_path):
     """The script's module imports argparse and more before main() takes the signals: a
     Ctrl-C there (a soak's SIGINT 0.04 s after the start) ended the interpreter with a
     KeyboardInterrupt traceback and exit -2.  Nothing has started then: exit 130, quietly."""
-    code = ("import builtins, os, signal, sys\n"
-            "sys.argv = ['uw-manipulator', 'run', '--controller', 'smc']\n"
-            "real = builtins.__import__\n"
-            "def hooked(name, *a, **k):\n"
-            "    if name == 'argparse':\n"
-            "        os.kill(os.getpid(), int(os.environ['SIG']))   # during cli's imports\n"
-            "    return real(name, *a, **k)\n"
-            "builtins.__import__ = hooked\n"
-            "import uw_manipulator.cli\n"
-            "print('imported')\n")
-    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True,
-                         timeout=60, env={**os.environ, "SIG": str(int(sig))})
+    script = tmp_path / "uw-manipulator"      # as the console script is named
+    script.write_text("import builtins, os, signal, sys\n"
+                      "real = builtins.__import__\n"
+                      "def hooked(name, *a, **k):\n"
+                      "    if name == 'argparse':   # during cli's imports\n"
+                      "        os.kill(os.getpid(), int(os.environ['SIG']))\n"
+                      "    return real(name, *a, **k)\n"
+                      "builtins.__import__ = hooked\n"
+                      "import uw_manipulator.cli\n"
+                      "print('imported')\n")
+    out = subprocess.run([sys.executable, "-P", str(script), "run", "--controller", "smc"],
+                         capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "SIG": str(int(sig))})
     assert out.returncode == 130, (out.returncode, out.stderr)
     assert "Traceback" not in out.stderr and "imported" not in out.stdout, out.stderr
+
+
+SPAWNING_SCRIPT = """import signal, sys
+from uw_manipulator import cli
+early = signal.getsignal(signal.SIGINT) is cli._stopped_early
+
+
+def in_worker():
+    return repr(signal.getsignal(signal.SIGINT)), repr(signal.getsignal(signal.SIGTERM))
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)        # as the studies' engine does
+    import multiprocessing
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        print("|".join([str(early), *pool.apply(in_worker)]))
+"""
+
+
+def test_the_early_stop_handler_is_the_scripts_not_its_spawned_workers(tmp_path):
+    """The console script takes the stop signals first thing; a worker multiprocessing spawns
+    from it (Dask's, for sweep and tune) copies its argv and runs the script again as
+    ``__mp_main__``: it must keep the SIGINT it inherited ignored, not end itself at once."""
+    script = tmp_path / "uw-manipulator"
+    script.write_text(SPAWNING_SCRIPT)
+    out = subprocess.run([sys.executable, "-P", str(script)], capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    early, sigint, sigterm = out.stdout.strip().split("|")
+    assert early == "True"                              # the script itself has it
+    assert sigint == "<Handlers.SIG_IGN: 1>" and "_stopped_early" not in sigterm, out.stdout
 
 
 @pytest.mark.parametrize("with_rclpy", [True, False])

@@ -12,11 +12,14 @@ def _stopped_early(signum, frame):
     os._exit(0 if sys.argv[1:2] == ["node"] else 130)
 
 
-if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "uw-manipulator":
+if __name__ == "__main__" or os.path.basename(
+        getattr(sys.modules.get("__main__"), "__file__", None) or "") == "uw-manipulator":
     # Run as the program (``python -m`` or the console script): a Ctrl-C during the imports
     # below ended the interpreter with a KeyboardInterrupt traceback (exit -2).  First thing,
     # through the built-in ``_signal`` (``signal`` itself takes milliseconds to import; and
-    # no ``from __future__``, which imports a module too).
+    # no ``from __future__``, which imports a module too).  Keyed on the main script, not on
+    # argv: a worker that multiprocessing spawns (Dask's, for sweep and tune) copies argv and
+    # re-runs the script as ``__mp_main__``, and must keep the SIGINT it inherited ignored.
     _signal.signal(_signal.SIGINT, _stopped_early)
     _signal.signal(_signal.SIGTERM, _stopped_early)
 

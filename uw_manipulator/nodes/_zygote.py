@@ -360,6 +360,8 @@ def main() -> int:
         except TakenDown:
             raise
         except Exception as exc:
+            if _taken:              # a swallowed stop that broke the preload: still a stop
+                raise TakenDown from None
             emit({"error": f"preloading the nodes failed: {exc!r}"})
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             requests.take_down()
