@@ -360,8 +360,7 @@ def main() -> int:
         except TakenDown:
             raise
         except Exception as exc:
-            if _taken:              # a swallowed stop that broke the preload: still a stop
-                raise TakenDown from None
+            _check_taken_down()     # a swallowed stop that broke the preload: still a stop
             emit({"error": f"preloading the nodes failed: {exc!r}"})
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             requests.take_down()

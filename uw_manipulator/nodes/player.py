@@ -91,8 +91,9 @@ class PlayerNode(SchemaNode):
         # would stop every node that follows it (stop_with_plant) after the first one.  Known
         # by its name's end and its type (a plant in a namespace or renamed has one too).
         finished = "/" + names.FINISHED[2:]
-        self.held_back = {t for t, msgtype, _ in chans if v["loop"] and t in self.pubs
-                          and t.endswith(finished) and msgtype == names.BOOL_TYPE}
+        self.held_back = {t for t, msgtype, _ in chans if t in self.pubs
+                          and t.endswith(finished) and msgtype == names.BOOL_TYPE} \
+            if v["loop"] else set()
         self.published = 0
         self.passes = 0
         self.t_wait = time.monotonic()
