@@ -170,13 +170,14 @@ def test_controller_stops_replying_ends_plant_within_timeout(graph):
     plant = graph.node("plant", "-p", "command_timeout:=1.0", "-p", "duration:=0.0",
                        "-p", "publish_markers:=false")
     graph.probe().wait_for_messages("/joint_states", JointState)
-    ctrl.signal(signal.SIGKILL)
-    # The killed controller's reader stays matched until its lease ends: the plant waits for
-    # its acknowledgement (8 s) unless asked to stop, as a user would with Ctrl-C.
+    # Frozen, not killed: its process lives, so the plant waits for its acknowledgement (8 s)
+    # unless asked to stop, as a user would with Ctrl-C (a killed one's: test_peers).
+    ctrl.signal(signal.SIGSTOP)
     assert plant.wait_for(r"within command_timeout=1\.0 s", 30), plant.text()
     plant.signal(signal.SIGINT)
     assert plant.wait(30) == 1
-    # The dead controller's state reader is among them (a live one, the trajectory's /clock
+    ctrl.signal(signal.SIGKILL)
+    # The frozen controller's state reader is among them (a live one, the trajectory's /clock
     # reader under load, may miss the 0.2 s the plant still gives once asked to stop).
     m = re.search(r"not acknowledged by every subscriber \(asked to stop meanwhile\): (.*)",
                   plant.text())
@@ -547,8 +548,9 @@ def test_run_reports_failing_node(graph, tmp_path):
 
 def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_path):
     """A controller killed mid-run (a crash): `run` fails naming it, the bag is closed with
-    nothing lost, and the nodes that published to it are told (SIGTERM after their SIGINT)
-    not to wait for the acknowledgements it will never send (its readers stay matched 20 s).
+    nothing lost, and the nodes that published to it do not wait for the acknowledgements it
+    will never send (its readers stay matched 20 s): they find its process gone, or are told
+    so (SIGTERM after their SIGINT), whichever comes first.
 
     The controller is frozen (SIGSTOP) before the kill while states and references go on
     (realtime mode), so messages it has not acknowledged exist for certain; killed while
@@ -586,7 +588,12 @@ def test_a_crashed_node_ends_its_run_without_waiting_for_its_readers(graph, tmp_
     assert p.returncode == 1 and "smc_controller failed (exit -9)" in err, out + err
     for name, topic in (("plant", "/joint_states"), ("trajectory", "/reference_trajectory")):
         text = (logs / f"{name}.log").read_text()
-        assert f"(asked to stop meanwhile): {topic}" in text, text
+        assert re.search(r"\((asked to stop meanwhile|a subscriber's process has gone)\): "
+                         + re.escape(topic), text), text
+    # The recorder, last to leave, does not wait for the dead controller's name to go (it
+    # stays until its lease ends): its process has ended.
+    text = (logs / "recorder.log").read_text()
+    assert "[recorder] /smc_controller: its process has ended: not waited for" in text, text
     assert read_metadata(bag)["custom_data"]["lost_messages_total"] == "0"
     assert not graph_processes(logs)
 
@@ -645,10 +652,23 @@ def test_a_run_without_bag_or_log_dir_leaves_no_logs_behind_unless_it_fails(grap
 
 
 def test_killed_run_leaves_no_graph_behind(graph, tmp_path):
+    """Killed (SIGKILL), the command takes its graph with it (the zygote, whose parent it was,
+    gets SIGTERM and passes it on).  Its progress monitor dies with it, frozen first so that
+    statistics it has not acknowledged exist for certain: the plant does not wait the 20 s
+    for which the dead reader stays matched, it names the topic and leaves."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
     p, marker = _start_run(graph, tmp_path)
+    os.kill(p.pid, signal.SIGSTOP)
+    # Volatile: a statistics message published after the freeze.
+    graph.probe("after_freeze").wait_for_messages("/plant/stats", DiagnosticStatus)
     p.kill()
     p.wait(10)
     assert wait_until(lambda: not graph_processes(marker), timeout=20), graph_processes(marker)
+    with open(os.path.join(marker, "plant.log")) as fh:
+        text = fh.read()
+    assert "not acknowledged by every subscriber (a subscriber's process has gone): " \
+           "/plant/stats" in text, text
 
 
 def test_node_clocks_follow_sim_time_without_a_timesource_subscription():

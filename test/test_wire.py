@@ -389,8 +389,8 @@ def test_a_predecessor_whose_departure_was_lost_is_not_waited_for(graph):
         finished.publish(Bool(data=True))
         assert announcer.spin_until(lambda: traj.popen.poll() is not None, 60), traj.text()
         assert traj.wait() == 0, traj.text()
-        assert "[trajectory] /plant has had no endpoint for 0.5 s but its name stays in the " \
-               "graph" in traj.text(), traj.text()
+        assert "[trajectory] /plant: it has had no endpoint for 0.5 s but its name stays in " \
+               "the graph (its departure was lost): not waited for" in traj.text(), traj.text()
         assert "still in the graph 3 s" not in traj.text(), traj.text()
         hollow.destroy_node()
     finally:

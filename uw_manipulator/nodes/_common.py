@@ -29,7 +29,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uw_manipulator import names, serialized
 from uw_manipulator import schema as config
-from uw_manipulator.nodes import _boot, _ddslock, _spin
+from uw_manipulator.nodes import _boot, _ddslock, _peers, _spin
 from uw_manipulator.simtime import set_stamp
 
 # The names are spelled in uw_manipulator.names; these are the nodes' short forms.
@@ -50,6 +50,12 @@ ACK_TIMEOUT_S = 8.0
 #: ... and at least this long, even when asked to stop waiting (a live subscriber's last
 #: acknowledgement is a heartbeat away, 100 ms).
 ACK_MIN_S = 0.2
+#: How often that wait looks for subscribers whose process has gone (s).
+ACK_GONE_READER_S = 0.5
+#: Why :meth:`SchemaNode.wait_for_acks` stopped waiting for a topic.
+ACK_TIMED_OUT = f"within {ACK_TIMEOUT_S:g} s"
+ACK_GIVEN_UP = "asked to stop meanwhile"
+ACK_GONE = "a subscriber's process has gone"
 #: A teardown (departure order, clean-up, acknowledgements) longer than this says where its
 #: time went, on stdout (wall s).
 SLOW_TEARDOWN_S = 1.0
@@ -223,6 +229,8 @@ class SchemaNode(Node):
         self.values = values
         self._steady = Clock(clock_type=STEADY)
         self._throttle: dict[str, float] = {}
+        #: The processes of the nodes that publish what we take (:meth:`note_peer_processes`).
+        self.peer_processes: dict[tuple[str, str], int] = {}
         self._sim_tick = ClockMsg()         # reused by set_sim_time
         self._stamp = ClockMsg().clock      # reused by set_sim_time_ns
         #: Set when the node ends with the rest of its graph (the run is over): it then leaves
@@ -289,6 +297,16 @@ class SchemaNode(Node):
     def on_shutdown(self) -> None:
         """Last words before the node is destroyed (flush files, log a summary)."""
 
+    def note_peer_processes(self) -> None:
+        """Note which process each publisher of our subscriptions' topics runs in, while the
+        graph view shows them, so that a predecessor whose departure discovery loses counts as
+        gone once its process has ended (:meth:`wait_for_predecessors`)."""
+        try:
+            self.peer_processes.update(_peers.publisher_processes(
+                self, {s.topic_name for s in self.subscriptions}))
+        except Exception as exc:  # the view is an aid here, never a reason to fail
+            self.warn_throttled("peers", f"could not look at the publishers' processes: {exc}")
+
     def warn_throttled(self, key: str, message: str, period: float = 1.0) -> None:
         """Log ``message`` at most once per ``period`` wall seconds for ``key``."""
         now = time.monotonic()
@@ -316,6 +334,7 @@ class SchemaNode(Node):
             if all(s.get_publisher_count() >= 1 for s in subs) and all(
                     self.reaches_graph(p, n) for p, n in zip(pubs, least)):
                 self._ready_pub.publish(Bool(data=True))
+                self.note_peer_processes()
                 self.get_logger().info(f"connected: {what}")
                 self.destroy_timer(timer)
         timer = self.wall_timer(0.02, check)
@@ -329,6 +348,7 @@ class SchemaNode(Node):
         def on_msg(msg: Bool):
             if msg.data:
                 self.leaving_with_graph = True
+                self.note_peer_processes()      # the nodes before us are still there
                 on_finished()
         self.finished_sub = self.create_subscription(Bool, names.plant_finished_relative(),
                                                      on_msg, LATCHED_QOS)
@@ -450,11 +470,12 @@ class SchemaNode(Node):
             r = names.stop_rank(name)
             return namespace == ns and r is not None and r < rank
 
-        def lost(name, namespace):
-            print(f"[{self.get_name()}] {full_name(name, namespace)} has had no endpoint for "
-                  f"{_spin.HOLLOW_S:g} s but its name stays in the graph (its departure was "
-                  "lost): not waited for", flush=True)
-        leaving = _spin.unless_hollow(self, before_us, say=lost)
+        def lost(name, namespace, why):
+            print(f"[{self.get_name()}] {full_name(name, namespace)}: {why}: not waited for",
+                  flush=True)
+        self.note_peer_processes()
+        leaving = _spin.unless_hollow(self, before_us, say=lost,
+                                      processes=self.peer_processes)
         if grace is None:
             timed_out = not _spin.wait_until_gone(self, leaving, timeout, DEPARTURE_SETTLE_S,
                                                   serve, give_up) and not (give_up and give_up())
@@ -469,22 +490,29 @@ class SchemaNode(Node):
                   + (", ".join(left) if left else "none, but they left only just before"),
                   flush=True)
 
-    def wait_for_acks(self, timeout: float, serve=None, give_up=None) -> list[str]:
+    def wait_for_acks(self, timeout: float, serve=None, give_up=None) -> dict[str, str]:
         """Wait up to ``timeout`` wall seconds in all until every reliable subscriber has
-        acknowledged what this node published; the topics still unacknowledged.
+        acknowledged what this node published; the topics still unacknowledged, each with why
+        the wait for it ended (:data:`ACK_TIMED_OUT`, :data:`ACK_GIVEN_UP`, :data:`ACK_GONE`).
 
         Returns at once when everything is acknowledged already (the normal end of a run); only
         a subscriber that really lags (a frozen recorder) makes it wait, or one that died
         (killed: it stays matched until its lease ends, 20 s).  A node that exits right after
         its last publish would take with it whatever a lagging subscriber had not received
-        yet: a reliable writer resends only while it lives.  ``serve()``, called between
-        checks, keeps the node's services answering meanwhile; the wait ends early once
-        ``give_up()`` is true.
+        yet: a reliable writer resends only while it lives.  The wait ends too once every topic
+        still unacknowledged has a subscriber whose process has gone (:mod:`._peers`; looked
+        at every :data:`ACK_GONE_READER_S`, in which live subscribers acknowledge: a
+        heartbeat is 100 ms).  ``serve()``, called between checks,
+        keeps the node's services answering meanwhile; the wait ends early once ``give_up()``
+        is true.
         """
         start = time.monotonic()
         end = start + timeout
         pending = list(self.publishers)
         slice_ = Duration(nanoseconds=1_000_000)
+        gone: set[str] = set()
+        look_at = start + ACK_GONE_READER_S
+        why = ACK_TIMED_OUT
         while pending:
             still = []
             for pub in pending:
@@ -495,12 +523,21 @@ class SchemaNode(Node):
                     continue
             pending = still
             now = time.monotonic()
-            if not pending or now >= end or (give_up is not None and give_up()
-                                              and now - start >= ACK_MIN_S):
+            if pending and now >= look_at:
+                look_at = now + ACK_GONE_READER_S
+                gone |= _peers.topics_with_gone_readers(
+                    self, {p.topic_name for p in pending} - gone)
+                if gone and all(p.topic_name in gone for p in pending):
+                    why = ACK_GONE
+                    break
+            if not pending or now >= end:
+                break
+            if give_up is not None and give_up() and now - start >= ACK_MIN_S:
+                why = ACK_GIVEN_UP
                 break
             if serve is not None:
                 serve()
-        return [p.topic_name for p in pending]
+        return {p.topic_name: ACK_GONE if p.topic_name in gone else why for p in pending}
 
     def wall_timer(self, period: float, callback):
         """A timer on the steady clock (sim time may not advance while we wait)."""
@@ -708,10 +745,10 @@ def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop,
     slow = slow_teardown(node.get_name(), phases)
     if slow:
         print(slow, flush=True)
-    if missing:
-        why = "asked to stop meanwhile" if insisted() else f"within {ACK_TIMEOUT_S:g} s"
-        print(f"[{node.get_name()}] not acknowledged by every subscriber ({why}): "
-              f"{', '.join(missing)}", file=sys.stderr, flush=True)
+    for why in dict.fromkeys(missing.values()):
+        topics = ", ".join(t for t, w in missing.items() if w == why)
+        print(f"[{node.get_name()}] not acknowledged by every subscriber ({why}): {topics}",
+              file=sys.stderr, flush=True)
     # Insurance: should rclpy's teardown ever block, end with a traceback (exit 1) rather
     # than hang the graph's stop.  It covers destroying the node (which deletes the DDS
     # participant) and rclpy's shutdown, nothing after: armed over the interpreter's exit too,

@@ -387,13 +387,19 @@ def has_endpoints(node, name: str, namespace: str) -> bool:
         return False
 
 
-def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None):
+def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None, processes=None):
     """``leaving(name, namespace)`` for :func:`wait_until_gone` and :func:`follow_out`, but
-    false for a node that has shown no endpoint for ``hollow_s`` s while its name stays in
-    ``node``'s graph view (``say(name, namespace)`` is called once when that is decided).  A
-    node leaving as it should loses its endpoints and its name within milliseconds."""
+    false for a node whose process, as ``processes`` knows it (``{(name, namespace): pid &
+    0xffff}``, :func:`._peers.publisher_processes`), has ended (a killed node's endpoints and
+    name stay in the graph view until its lease ends), or that has shown no endpoint for
+    ``hollow_s`` s while its name stays; ``say(name, namespace, why)`` is called once when that
+    is decided.  A node leaving as it should loses its endpoints and its name within
+    milliseconds."""
+    from uw_manipulator.nodes import _peers
+
     since: dict[tuple, float] = {}
     dropped: set[tuple] = set()
+    processes = processes or {}
 
     def still_leaving(name, namespace) -> bool:
         if not leaving(name, namespace):
@@ -401,14 +407,19 @@ def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None):
         key = (name, namespace)
         if key in dropped:
             return False
-        if has_endpoints(node, name, namespace):
+        if key in processes and not _peers.process_alive(processes[key]):
+            why = "its process has ended"
+        elif has_endpoints(node, name, namespace):
             since.pop(key, None)
             return True
-        if time.monotonic() - since.setdefault(key, time.monotonic()) < hollow_s:
+        elif time.monotonic() - since.setdefault(key, time.monotonic()) < hollow_s:
             return True
+        else:
+            why = (f"it has had no endpoint for {hollow_s:g} s but its name stays in the graph "
+                   "(its departure was lost)")
         dropped.add(key)
         if say is not None:
-            say(name, namespace)
+            say(name, namespace, why)
         return False
     return still_leaving
 

@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 
 from uw_manipulator import names
-from uw_manipulator.nodes import _ddslock, _spin
+from uw_manipulator.nodes import _ddslock, _peers, _spin
 from uw_manipulator.nodes._common import LATCHED_QOS
 from uw_manipulator.nodes._spin import WaitLoop
 
@@ -60,8 +60,11 @@ class RunMonitor:
         DDS participant never meets a departure being processed (see
         :func:`~uw_manipulator.nodes._spin.wait_until_gone`)."""
         ns = self.node.get_namespace()
+        # A killed node's endpoints and name stay until its lease ends: its process decides.
+        processes = _peers.publisher_processes(
+            self.node, [t for t, _ in self.node.get_topic_names_and_types()])
         ours = _spin.unless_hollow(self.node, lambda n, nsp: nsp == ns and
-                                   names.stop_rank(n) is not None)
+                                   names.stop_rank(n) is not None, processes=processes)
         _spin.wait_until_gone(self.node, ours, timeout, settle)
         self.loop.destroy()
         self.node.destroy_node()

@@ -1,0 +1,102 @@
+"""Which subscribers of a topic, and which nodes, live in processes that have gone.
+
+A process killed without leaving (SIGKILL, a crash) keeps its DDS readers matched until its
+participant's lease ends, 20 s, and a reliable writer waiting for every reader's
+acknowledgement waits for it all that time.  Fast DDS makes each participant's GUID prefix from
+its vendor id (``01 0f``), a host id (2 bytes) and the low 16 bits of its process id (2 bytes,
+little-endian); rmw_fastrtps gives that GUID as an endpoint's gid.  A reader whose gid names
+this host and a process id no live process here has is a dead one.
+
+The same GUIDs name the process of each publisher a node takes from: a predecessor in the
+stop order counts as gone once that process has ended, whatever the graph view still shows of
+it (a killed node's endpoints, or the name of one whose departure discovery lost: both stay
+until the lease ends; :func:`._spin.unless_hollow`).
+
+Conservative on purpose: a gid of another vendor, of another host, or a layout that this
+process's own endpoints do not confirm names no dead reader; a live process whose pid shares
+the low 16 bits counts as the reader's.  (A reader in another pid namespace of this host, a
+container with the host's network, would count as gone.)
+"""
+
+from __future__ import annotations
+
+import os
+
+#: The RTPS vendor id of eProsima (Fast DDS) at the start of a GUID prefix.
+FASTDDS_VENDOR = b"\x01\x0f"
+
+
+def endpoint_process(gid: bytes) -> tuple[bytes, int] | None:
+    """``(host id, pid & 0xffff)`` of a Fast DDS endpoint gid; None for another vendor's."""
+    gid = bytes(gid)
+    if len(gid) < 12 or gid[:2] != FASTDDS_VENDOR:
+        return None
+    return gid[2:4], int.from_bytes(gid[4:6], "little")
+
+
+def _pid_max() -> int:
+    try:
+        with open("/proc/sys/kernel/pid_max") as fh:
+            return int(fh.read())
+    except (OSError, ValueError):
+        return 1 << 22                  # Linux's largest
+
+
+def process_alive(pid_bits: int) -> bool:
+    """Whether a live (not zombie) process here has a pid whose low 16 bits are ``pid_bits``
+    (at most ``pid_max / 65536`` candidates, 64 on a default 64-bit kernel)."""
+    for pid in range(pid_bits or 0x10000, _pid_max() + 1, 0x10000):
+        try:
+            with open(f"/proc/{pid}/stat", "rb") as fh:
+                state = fh.read().rsplit(b")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue                    # no such process (or gone meanwhile)
+        if state != b"Z":
+            return True
+    return False
+
+
+def this_host(node, topics=None) -> bytes | None:
+    """This host's id, read from ``node``'s own publisher on one of ``topics`` (default: any
+    it has) whose gid carries this process's id where :func:`endpoint_process` expects it;
+    None when none does."""
+    me = (node.get_name(), node.get_namespace())
+    pid_bits = os.getpid() & 0xFFFF
+    for topic in topics if topics is not None else {p.topic_name for p in node.publishers}:
+        for info in node.get_publishers_info_by_topic(topic):
+            if (info.node_name, info.node_namespace) != me:
+                continue
+            proc = endpoint_process(info.endpoint_gid)
+            if proc is not None and proc[1] == pid_bits:
+                return proc[0]
+    return None
+
+
+def publisher_processes(node, topics) -> dict[tuple[str, str], int]:
+    """``(node name, namespace) -> pid & 0xffff`` of the publishers of ``topics`` on this host
+    that ``node``'s graph view shows now."""
+    host = this_host(node)
+    out = {}
+    if host is None:
+        return out
+    for topic in topics:
+        for info in node.get_publishers_info_by_topic(topic):
+            proc = endpoint_process(info.endpoint_gid)
+            if proc is not None and proc[0] == host:
+                out[(info.node_name, info.node_namespace)] = proc[1]
+    return out
+
+
+def topics_with_gone_readers(node, topics) -> set[str]:
+    """The ``topics`` (ones ``node`` publishes on) with a subscriber whose process has gone."""
+    out = set()
+    for topic in topics:
+        host = this_host(node, [topic])
+        if host is None:
+            continue
+        for info in node.get_subscriptions_info_by_topic(topic):
+            proc = endpoint_process(info.endpoint_gid)
+            if proc is not None and proc[0] == host and not process_alive(proc[1]):
+                out.add(topic)
+                break
+    return out
