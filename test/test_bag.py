@@ -497,7 +497,9 @@ def test_a_looped_replay_does_not_end_the_nodes_that_follow_the_plant(graph, rec
     assert probe.spin_until(lambda: len(probe.received["/clock"]) >= 3 * ticks
                             or player.popen.poll() is not None
                             or traj.popen.poll() is not None, 120), player.text()
-    probe.drain()
+    # Not drain(): the loop goes on, and a drain lasts as long as messages come (10-15 s).
+    # A /plant/finished of the first pass would have come long before the third pass's ticks.
+    assert not probe.spin_until(lambda: probe.received["/plant/finished"], 0.2)
     assert probe.received["/plant/finished"] == []
     assert player.popen.poll() is None and traj.popen.poll() is None, \
         traj.text() + player.text()
