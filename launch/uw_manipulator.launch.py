@@ -18,7 +18,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from uw_manipulator import graphspec, names
+from uw_manipulator import domainclaim, graphspec, names
 
 
 def _truthy(text: str) -> bool:
@@ -53,11 +53,27 @@ def plan(args: dict) -> list[tuple[str, str, str, list[str]]]:
             for name, exe in graphspec.graph_nodes(controller, record)]
 
 
+#: This launch's domain claim (a file lock, held as long as the launch process runs).
+_CLAIMS: list[int] = []
+
+
+def claim_domain(controller: str) -> None:
+    """Claim this launch's ROS domain as ``uw-manipulator run`` does
+    (:mod:`uw_manipulator.domainclaim`): a ``run`` or ``paper`` started on it meanwhile is
+    refused at once, and where one of those runs this launch is refused (``DomainBusy``, a
+    RuntimeError: launch prints its message and exits 1) before any node starts."""
+    if not _CLAIMS:
+        _CLAIMS.extend(domainclaim.hold([domainclaim.current_domain(None)],
+                                        f"ros2 launch uw_manipulator controller:={controller}"))
+
+
 def _nodes(context):
     args = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    graph = plan(args)
+    claim_domain(args["controller"])
     return [Node(package=names.PACKAGE, executable=exe, name=name, namespace=namespace,
                  parameters=files, output="screen")
-            for name, exe, namespace, files in plan(args)]
+            for name, exe, namespace, files in graph]
 
 
 #: Launch arguments: name -> (default, description); params_file's default is paper.yaml.

@@ -82,6 +82,19 @@ def test_every_domain_or_none():
         assert try_claim_elsewhere(first).strip() == "claimed"
 
 
+def test_a_claim_held_without_a_block_lasts_until_released():
+    """``hold``, what the launch file keeps for the launch process's lifetime."""
+    d = next_domain()
+    fds = domainclaim.hold([d], "ros2 launch uw_manipulator controller:=smc")
+    try:
+        text = try_claim_elsewhere(d)
+        assert (f"(pid {os.getpid()}: ros2 launch uw_manipulator controller:=smc) runs on "
+                f"ROS_DOMAIN_ID {d}") in text, text
+    finally:
+        domainclaim.release(fds)
+    assert try_claim_elsewhere(d).strip() == "claimed"
+
+
 @pytest.mark.parametrize("env,given,want", [({}, None, 0), ({"ROS_DOMAIN_ID": ""}, None, 0),
                                             ({"ROS_DOMAIN_ID": " 7 "}, None, 7),
                                             ({"ROS_DOMAIN_ID": "7"}, 3, 3)])

@@ -7,8 +7,9 @@ one could step before its plant saw the other plant, and its controller, answeri
 graph's states, put commands into the first graph's run.  So the command line claims each
 domain it starts a graph on, with a file lock held while the graph runs, before any node
 exists: a second ``run`` (or ``paper``) on a claimed domain stops at once with the holder's pid
-and never joins the domain.  Graphs started otherwise (``ros2 run``, ``ros2 launch``, or on
-another host) are still caught by the nodes' own checks.
+and never joins the domain.  The launch file claims its domain too, for as long as the launch
+runs.  Graphs started otherwise (``ros2 run``, or on another host) are still caught by the
+nodes' own checks.
 
 The lock is a ``flock`` on ``/tmp/uw_manipulator_graph_<domain>.lock`` (a fixed directory, not
 ``$TMPDIR``: every user of the host shares the DDS domains), released by the kernel when the
@@ -161,11 +162,11 @@ def _holder(fd: int) -> str:
     return f"pid {pid}"
 
 
-@contextlib.contextmanager
-def claimed(domains, what: str):
-    """Hold every domain of ``domains`` for the block; :class:`DomainBusy` (before the block
-    runs) if another process holds one.  ``what`` is written into the lock file (with our pid),
-    for the message the next claimant shows."""
+def hold(domains, what: str) -> list[int]:
+    """Claim every domain of ``domains`` until the descriptors returned are closed or the
+    process ends (the launch file holds its claim so); :class:`DomainBusy` if another process
+    holds one, with none of them claimed.  ``what`` is written into the lock file (with our
+    pid), for the message the next claimant shows."""
     fds = []
     try:
         for d in domains:
@@ -184,7 +185,24 @@ def claimed(domains, what: str):
             with contextlib.suppress(OSError):      # read-only: the lock holds all the same
                 os.ftruncate(fd, 0)
                 os.pwrite(fd, f"pid {os.getpid()}: {what}\n".encode(), 0)
+    except BaseException:
+        release(fds)
+        raise
+    return fds
+
+
+def release(fds) -> None:
+    """Give up the claims :func:`hold` returned."""
+    for fd in fds:
+        os.close(fd)            # closing releases the lock (with the last copy of the fd)
+
+
+@contextlib.contextmanager
+def claimed(domains, what: str):
+    """Hold every domain of ``domains`` for the block (:func:`hold`); :class:`DomainBusy`
+    before the block runs if another process holds one."""
+    fds = hold(domains, what)
+    try:
         yield
     finally:
-        for fd in fds:
-            os.close(fd)            # closing releases the lock (with the last copy of the fd)
+        release(fds)

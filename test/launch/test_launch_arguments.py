@@ -1,16 +1,60 @@
-"""The launch file's arguments reach the nodes they are for (needs launch and launch_ros)."""
+"""The launch file's arguments reach the nodes they are for, and it claims its domain.
 
+These call the launch file's own functions (``plan``, ``claim_domain``), which use none of
+launch's machinery: where launch and launch_ros are installed (a Jazzy install, ``colcon
+test``) the file is loaded with them; where they are not (PyPI has neither), with stand-ins
+for the names it imports, put in ``sys.modules`` only while the file is loaded.  (Run only
+through the stand-ins, an assertion here had gone stale unnoticed.)
+"""
+
+import contextlib
 import runpy
+import sys
+import types
 from pathlib import Path
 
 import pytest
 import yaml
 
-pytest.importorskip("launch_ros", reason="launch and launch_ros are not installed (they come "
-                                         "with ROS 2 Jazzy; run these with colcon test)")
-
 LAUNCH_FILE = Path(__file__).resolve().parents[2] / "launch" / "uw_manipulator.launch.py"
-PLAN = runpy.run_path(str(LAUNCH_FILE))["plan"]
+#: What the launch file imports from launch, launch_ros and ament_index_python.
+IMPORTED = {"launch": ["LaunchDescription"],
+            "launch.actions": ["DeclareLaunchArgument", "OpaqueFunction"],
+            "launch.substitutions": ["LaunchConfiguration"],
+            "launch_ros": [], "launch_ros.actions": ["Node"],
+            "ament_index_python": [], "ament_index_python.packages":
+                ["get_package_share_directory"]}
+
+
+@contextlib.contextmanager
+def stand_ins():
+    """Stand-in modules for launch's, unless the real ones are there; removed afterwards."""
+    try:
+        import launch_ros.actions  # noqa: F401
+        import launch.actions  # noqa: F401
+        yield
+        return
+    except ImportError:
+        pass
+    saved = {name: sys.modules.get(name) for name in IMPORTED}
+    for name, attrs in IMPORTED.items():
+        mod = types.ModuleType(name)
+        for attr in attrs:
+            setattr(mod, attr, type(attr, (), {}))
+        sys.modules[name] = mod
+    try:
+        yield
+    finally:
+        for name, mod in saved.items():
+            if mod is None:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = mod
+
+
+with stand_ins():
+    LAUNCH = runpy.run_path(str(LAUNCH_FILE))
+PLAN = LAUNCH["plan"]
 DEFAULTS = {"controller": "fsmc", "params_file": "/somewhere/paper.yaml", "mode": "",
             "duration": "", "record": "false", "bag": "uw_bag", "namespace": "/"}
 
@@ -38,10 +82,36 @@ def test_duration_mode_and_bag_reach_their_nodes():
     assert set(plant["wait_for"]) == {"trajectory/ready", "fsmc_controller/ready",
                                       "recorder/ready"}
     assert section(nodes[0][3], "recorder")["bag"] == "/tmp/b"
-    assert nodes[1][3] == [DEFAULTS["params_file"]]       # no overlay for the trajectory
+    # The trajectory's references have two readers to reach before it is ready: the
+    # controller and the recorder.
+    assert section(nodes[1][3], "trajectory") == {"ready_subscribers": 2}
 
 
 def test_without_arguments_the_params_file_decides():
     nodes = plan()
     plant = section(nodes[-1][3], "plant")
     assert "duration" not in plant and "mode" not in plant
+
+
+def test_the_launch_claims_its_domain_as_run_does(monkeypatch):
+    """While the launch holds its domain a ``run`` there is refused; a launch on a domain
+    that a ``run`` holds is refused (before any node starts) with the holder named."""
+    import os
+
+    from graphutil import next_domain
+    from test_domainclaim import try_claim_elsewhere
+    from uw_manipulator import domainclaim
+
+    d = next_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
+    with domainclaim.claimed([d], "uw-manipulator run --controller smc"):
+        with pytest.raises(domainclaim.DomainBusy, match="uw-manipulator run --controller smc"):
+            LAUNCH["claim_domain"]("fsmc")
+        assert LAUNCH["_CLAIMS"] == []
+    LAUNCH["claim_domain"]("fsmc")
+    try:
+        assert f"pid {os.getpid()}: ros2 launch uw_manipulator controller:=fsmc" in \
+            try_claim_elsewhere(d)
+    finally:
+        domainclaim.release(LAUNCH["_CLAIMS"])
+        LAUNCH["_CLAIMS"].clear()
