@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from graphutil import CLI
+from graphutil import CLI, graph_env, next_domain
 from uw_manipulator.cli import main as cli_main
 from uw_manipulator.simulator import SimResult
 
@@ -39,6 +39,14 @@ def test_simulate_error_is_one_line(tmp_path):
     r = cli("simulate", "--controller", "smc", "--params", PAPER, "--params", str(bad))
     assert r.returncode == 1
     assert r.stderr.count("\n") == 1 and "'dt'" in r.stderr
+
+
+def test_a_replay_error_is_the_commands_one_line(tmp_path):
+    """Named as every command's errors are, not as the player node inside it."""
+    r = cli("replay", str(tmp_path), env=graph_env(next_domain()))   # it joins a domain
+    assert r.returncode == 1
+    assert r.stderr == f"uw-manipulator replay: error: {tmp_path} holds no .mcap file\n", \
+        r.stderr
 
 
 def test_simulate_checks_its_output_file_before_it_runs(tmp_path, capsys):

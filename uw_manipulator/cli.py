@@ -220,7 +220,8 @@ def cmd_replay(args) -> int:
     if args.topics:
         ros += ["-p", "topics:=[" + ",".join(f"'{t}'" for t in args.topics) + "]"]
     # The player in this process: a stop signal ends it cleanly, and the command says 130.
-    code = run_node(player.PlayerNode, args=ros, signal_code=130)
+    code = run_node(player.PlayerNode, args=ros, signal_code=130,
+                    error_prefix="uw-manipulator replay: ")
     if code == 130:
         print("uw-manipulator replay: interrupted", file=sys.stderr)
     return code

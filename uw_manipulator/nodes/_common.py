@@ -648,14 +648,17 @@ def ros_parameter_arguments(argv, fqn: str) -> tuple[list[str], list[str]]:
     return [f for f in files if f], [n for n in names_ if n]
 
 
-def run_node(factory, args=None, name: str | None = None, signal_code: int = 0) -> int:
+def run_node(factory, args=None, name: str | None = None, signal_code: int = 0,
+             error_prefix: str | None = None) -> int:
     """The Jazzy init / spin / shutdown idiom, with exit codes.
 
     0 after a normal finish, ``signal_code`` after SIGINT/SIGTERM (0 for a node; a command
     that runs a node in its own process, as ``uw-manipulator replay`` does, gives 130), 1 for
     a start-up error or a :class:`NodeFinished` with code 1.  Errors print one line on
-    stderr.  Signals are taken by :class:`~uw_manipulator.nodes._spin.SignalStop`, so the
-    node is always torn down by this thread alone, after the callback it was in has finished.
+    stderr, after ``error_prefix`` (default ``[<node name>] ``; a command running the node
+    gives its own name, as its other errors do).  Signals are taken by
+    :class:`~uw_manipulator.nodes._spin.SignalStop`, so the node is always torn down by this
+    thread alone, after the callback it was in has finished.
     A node may define ``after_round()``, run after every wait of its loop.
     """
     if _boot.stopping():
@@ -681,7 +684,8 @@ def run_node(factory, args=None, name: str | None = None, signal_code: int = 0) 
         signalled = True
     except StartupError as exc:
         name = name or getattr(factory, "NODE_NAME", "node")
-        print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
+        prefix = f"[{name}] " if error_prefix is None else error_prefix
+        print(f"{prefix}error: {exc}", file=sys.stderr, flush=True)
         code = 1
     except NodeFinished as fin:
         code = fin.code
