@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -265,3 +266,36 @@ def test_a_usage_error_is_one_line_and_exit_2(argv, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.count("\n") == 1, err
     assert err.startswith("uw-manipulator") and ": error: " in err and "--help)" in err, err
+
+
+def test_an_error_that_a_stop_signal_caused_is_the_interruption(monkeypatch, capsys):
+    """A KeyboardInterrupt raised while a C extension initialises comes out of the import as
+    ImportError ("initialization failed": rclpy's pybind11 module, when a soak's SIGINT
+    reached `run` as its progress monitor imported rclpy): exit 130 and one line, not a
+    traceback and exit 1.  The same error without a stop signal is still a traceback."""
+    from uw_manipulator import cli as cli_mod
+
+    def loading_an_extension(args):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)                               # the handler raises before this ends
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None
+        raise AssertionError("no stop signal came")
+
+    def failing(args):
+        raise ImportError("initialization failed")
+
+    monkeypatch.setattr(cli_mod, "cmd_simulate", loading_an_extension)
+    monkeypatch.setattr(cli_mod, "_stopped", False)
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert cli_mod.main(["simulate", "--controller", "smc"]) == 130
+        assert capsys.readouterr().err == "uw-manipulator simulate: interrupted\n"
+        monkeypatch.setattr(cli_mod, "_stopped", False)
+        monkeypatch.setattr(cli_mod, "cmd_simulate", failing)
+        with pytest.raises(ImportError, match="initialization failed"):
+            cli_mod.main(["simulate", "--controller", "smc"])
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -31,7 +31,15 @@ from uw_manipulator.domainclaim import MAX_DOMAIN_ID  # noqa: E402
 from uw_manipulator.names import CONTROLLERS, EXECUTABLES  # noqa: E402
 
 
+#: Set by the first stop signal :func:`main` took.  An error after it is the stop's doing: a
+#: KeyboardInterrupt raised while a C extension initialises comes out as its ImportError
+#: ("initialization failed", rclpy's pybind11 module in the progress monitor).
+_stopped = False
+
+
 def _raise_interrupt(signum, frame):
+    global _stopped
+    _stopped = True
     raise KeyboardInterrupt
 
 
@@ -565,7 +573,7 @@ def main(argv=None) -> int:
     # as Ctrl-C, and a background job, which inherits SIGINT ignored, still answers Ctrl-C
     # (`run … &` then `kill -INT`: a SIGINT in the argument parsing was dropped).
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _raise_interrupt)
     try:
         return _main(argv)
     except KeyboardInterrupt:       # before a command took the signals over (its imports)
@@ -598,13 +606,19 @@ def _main(argv: list[str]) -> int:
 
     try:
         return args.func(args)
-    except (CliError, ParameterError, ValueError, OSError, BagError, DomainBusy) as exc:
-        # OSError: a --params that is a directory, a file we may not read, a full disk.
-        print(f"uw-manipulator {args.command}: error: {exc}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print(f"uw-manipulator {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if _stopped:
+            print(f"uw-manipulator {args.command}: interrupted", file=sys.stderr)
+            return 130
+        if isinstance(exc, (CliError, ParameterError, ValueError, OSError, BagError,
+                            DomainBusy)):
+            # OSError: a --params that is a directory, a file we may not read, a full disk.
+            print(f"uw-manipulator {args.command}: error: {exc}", file=sys.stderr)
+            return 1
+        raise
 
 
 def entry() -> None:
