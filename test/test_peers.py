@@ -1,7 +1,9 @@
-"""uw_manipulator.nodes._peers: subscribers whose process has gone, and a stopping node that
-does not wait for their acknowledgements (a killed reader stays matched for 20 s)."""
+"""uw_manipulator.nodes._peers: subscribers and nodes whose process has gone, a stopping node
+that does not wait for their acknowledgements (a killed reader stays matched for 20 s), and
+predecessors that count as gone once their processes have ended."""
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -17,17 +19,45 @@ from graphutil import next_domain
 from uw_manipulator.nodes import _peers
 
 TOPIC = "/peers_probe"
-#: A reliable reader of TOPIC in a process of its own, which says when it has a message.
-READER = f"""
+#: A reader of TOPIC in a process of its own, which says when it has a message.
+READER = """
 import sys, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32
 rclpy.init()
 node = rclpy.create_node("peers_reader")
-node.create_subscription(Int32, "{TOPIC}", lambda m: print("got", flush=True),
-                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+node.create_subscription(Int32, "{topic}", lambda m: print("got", flush=True),
+                         QoSProfile(depth=10, reliability=ReliabilityPolicy.{reliability}))
 rclpy.spin(node)
 """
+#: A publisher on a topic, in a process of its own, under a node name given.
+WRITER = """
+import rclpy
+from std_msgs.msg import Int32
+rclpy.init()
+node = rclpy.create_node("{name}")
+node.create_publisher(Int32, "{topic}", 10)
+print("up", flush=True)
+rclpy.spin(node)
+"""
+
+
+def _zombie():
+    """A child that has exited and is not reaped yet (wait() it afterwards)."""
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    end = time.monotonic() + 30
+    while True:
+        with open(f"/proc/{p.pid}/stat") as fh:
+            if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
+                return p
+        assert time.monotonic() < end
+        time.sleep(0.01)
+
+
+def _others_with_bits(pid: int) -> bool:
+    """Whether a live process other than ``pid`` shares its low 16 bits."""
+    return any(int(d) & 0xFFFF == pid & 0xFFFF and int(d) != pid
+               for d in os.listdir("/proc") if d.isdigit())
 
 
 def test_endpoint_process_reads_fast_dds_gids_only():
@@ -38,19 +68,17 @@ def test_endpoint_process_reads_fast_dds_gids_only():
 
 
 def test_process_alive_for_this_process_and_not_for_a_zombie():
-    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p = _zombie()
     try:
-        stat = f"/proc/{p.pid}/stat"
-        end = time.monotonic() + 30
-        while open(stat).read().rsplit(")", 1)[1].split()[0] != "Z":   # exited, not reaped
-            assert time.monotonic() < end
-            time.sleep(0.01)
-        others = {int(d) & 0xFFFF for d in os.listdir("/proc")
-                  if d.isdigit() and int(d) != p.pid}
         assert _peers.process_alive(os.getpid() & 0xFFFF)
-        assert _peers.process_alive(p.pid & 0xFFFF) == (p.pid & 0xFFFF in others)
+        assert _peers.process_alive(p.pid & 0xFFFF) == _others_with_bits(p.pid)
     finally:
         p.wait()
+
+
+def test_a_process_we_may_not_signal_is_alive():
+    """With /proc mounted hidepid, or another user's process: EPERM means it exists."""
+    assert _peers.process_alive(1)          # init: not ours to signal unless we are root
 
 
 @pytest.fixture
@@ -70,45 +98,59 @@ def node():
         rclpy.try_shutdown(context=ctx)
 
 
-def _reader(domain: int) -> subprocess.Popen:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
+def _start(node, script: str) -> subprocess.Popen:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(node.test_domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    return subprocess.Popen([sys.executable, "-c", READER], env=env, stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE,
                             text=True, start_new_session=True)
 
 
-def _matched(node, pub, reader, timeout=30.0):
+def _line(p: subprocess.Popen, timeout: float) -> str:
+    """The next line ``p`` prints, or "" after ``timeout`` s."""
+    ready, _, _ = select.select([p.stdout], [], [], timeout)
+    return p.stdout.readline() if ready else ""
+
+
+def _stop(*procs):
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(10)
+
+
+def _matched(pub, reader, timeout=30.0):
     """Publish until the reader process has one message (it is matched and acknowledges)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if pub.get_subscription_count() >= 1:
             pub.publish(Int32(data=1))
-            if reader.stdout.readline().startswith("got"):
+            if _line(reader, 0.5).startswith("got"):
                 return True
         time.sleep(0.02)
     return False
 
 
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
 def test_a_killed_reader_is_named_gone_and_not_waited_for(node):
     """While the reader lives its topic has no gone reader and an unacknowledged sample is
-    waited for; once it is killed (it stays matched), the wait ends within a second, and says
-    why, where it used to take all of ``timeout``."""
-    from uw_manipulator.nodes._common import ACK_GIVEN_UP, ACK_GONE
+    waited for; once it is killed (it stays matched), the wait ends after ACK_GONE_READER_S,
+    and says why, where it used to take all of ``timeout``."""
+    from uw_manipulator.nodes._common import ACK_GIVEN_UP, ACK_GONE, ACK_GONE_READER_S
 
-    pub = node.create_publisher(Int32, TOPIC,
-                                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    reader = _reader(node.test_domain)
+    pub = node.create_publisher(Int32, TOPIC, RELIABLE)
+    reader = _start(node, READER.format(topic=TOPIC, reliability="RELIABLE"))
     try:
-        assert _matched(node, pub, reader), "the reader process never got a message"
+        assert _matched(pub, reader), "the reader process never got a message"
         assert _peers.topics_with_gone_readers(node, [TOPIC]) == set()
         # A frozen reader lives: what it has not acknowledged is waited for, until given up.
         os.kill(reader.pid, signal.SIGSTOP)
         for k in range(20):
             pub.publish(Int32(data=k))
         t0 = time.monotonic()
-        missing = node.wait_for_acks(1.0, give_up=lambda: time.monotonic() - t0 > 0.7)
+        missing = node.wait_for_acks(3.0, give_up=lambda: time.monotonic() - t0 > 1.5)
         assert missing == {TOPIC: ACK_GIVEN_UP}, missing
-        assert time.monotonic() - t0 >= 0.7
         os.kill(reader.pid, signal.SIGKILL)
         reader.wait(10)
         assert pub.get_subscription_count() == 1        # still matched: its lease runs on
@@ -117,44 +159,41 @@ def test_a_killed_reader_is_named_gone_and_not_waited_for(node):
         missing = node.wait_for_acks(8.0)
         took = time.monotonic() - t0
         assert missing == {TOPIC: ACK_GONE}, missing
-        assert took < 2.0, took
+        assert ACK_GONE_READER_S <= took < 3.0, took
     finally:
-        if reader.poll() is None:
-            reader.kill()
-            reader.wait(10)
+        _stop(reader)
 
 
-WRITER = """
-import rclpy
-from std_msgs.msg import Int32
-rclpy.init()
-node = rclpy.create_node("peers_writer")
-node.create_publisher(Int32, "{topic}", 10)
-print("up", flush=True)
-rclpy.spin(node)
-"""
+def test_a_killed_best_effort_reader_is_not_counted(node):
+    """A best-effort reader is never waited for: dead, it holds nothing up."""
+    pub = node.create_publisher(Int32, TOPIC, RELIABLE)
+    reader = _start(node, READER.format(topic=TOPIC, reliability="BEST_EFFORT"))
+    try:
+        assert _matched(pub, reader), "the reader process never got a message"
+        reader.kill()
+        reader.wait(10)
+        assert pub.get_subscription_count() == 1
+        assert _peers.topics_with_gone_readers(node, [TOPIC]) == set()
+    finally:
+        _stop(reader)
 
 
-def test_publisher_processes_names_each_writers_process(node):
-    """What a node notes of its predecessors: the process of each publisher it sees."""
+def test_publisher_processes_names_each_writers_processes(node):
+    """What a node notes of its predecessors: every process publishing under each name (a
+    killed plant and the one started again share theirs)."""
     node.create_publisher(Int32, "/peers_other", 1)      # this host's id comes from ours
     topic = "/peers_written"
     node.create_subscription(Int32, topic, lambda m: None, 10)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(node.test_domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    writer = subprocess.Popen([sys.executable, "-c", WRITER.format(topic=topic)], env=env,
-                              stdout=subprocess.PIPE, text=True, start_new_session=True)
+    writers = [_start(node, WRITER.format(name="peers_writer", topic=topic)) for _ in range(2)]
     try:
-        assert writer.stdout.readline().startswith("up")
+        assert all(_line(w, 30).startswith("up") for w in writers)
+        want = {("peers_writer", "/"): {w.pid & 0xFFFF for w in writers}}
         end = time.monotonic() + 30
-        while ("peers_writer", "/") not in _peers.publisher_processes(node, [topic]):
+        while _peers.publisher_processes(node, [topic]) != want:
             assert time.monotonic() < end, node.get_publishers_info_by_topic(topic)
             time.sleep(0.02)
-        assert _peers.publisher_processes(node, [topic]) == {
-            ("peers_writer", "/"): writer.pid & 0xFFFF}
     finally:
-        writer.kill()
-        writer.wait(10)
+        _stop(*writers)
 
 
 class _View:
@@ -170,39 +209,52 @@ class _View:
     get_service_names_and_types_by_node = get_publisher_names_and_types_by_node
 
 
-def test_a_node_whose_process_ended_counts_as_gone_at_once():
-    """Ended: gone, whether its endpoints still show (killed) or not (a lost departure); a live
-    process, or an unknown one, with no endpoint: after the hollow rule's time."""
-    from uw_manipulator.nodes._spin import unless_hollow
+def _until_gone(leaving, name) -> float:
+    """How long ``leaving(name, "/")`` stays true (s), polled as the nodes poll."""
+    t0 = time.monotonic()
+    while leaving(name, "/"):
+        assert time.monotonic() - t0 < 10
+        time.sleep(0.005)
+    return time.monotonic() - t0
 
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+
+def test_a_node_whose_processes_ended_counts_as_gone_soon_after():
+    """Every process of a name ended: gone ENDED_SETTLE_S later, whether its endpoints still
+    show (killed) or not (a lost departure); one of them alive (a plant started again), or
+    none known: it is leaving while its endpoints show, and after the hollow rule's time."""
+    from uw_manipulator.nodes._spin import ENDED_SETTLE_S, unless_hollow
+
+    dead = _zombie()
     dead.wait()
     if _peers.process_alive(dead.pid & 0xFFFF):
         pytest.skip("another process shares the ended one's low pid bits")
-    processes = {("plant", "/"): dead.pid & 0xFFFF, ("trajectory", "/"): os.getpid() & 0xFFFF}
+    me = os.getpid() & 0xFFFF
+    processes = {("plant", "/"): {dead.pid & 0xFFFF},
+                 ("trajectory", "/"): {dead.pid & 0xFFFF, me}}
     for endpoints in (True, False):
         said = []
         leaving = unless_hollow(_View(endpoints), lambda n, ns: True, hollow_s=0.3,
                                 say=lambda *a: said.append(a), processes=processes)
-        assert not leaving("plant", "/")
+        assert ENDED_SETTLE_S <= _until_gone(leaving, "plant") < ENDED_SETTLE_S + 1.0
         assert said == [("plant", "/", "its process has ended")]
     lost = "it has had no endpoint for 0.3 s but its name stays in the graph (its departure " \
            "was lost)"
-    t0 = time.monotonic()
-    assert leaving("trajectory", "/") and leaving("controller", "/")
-    while leaving("trajectory", "/"):
-        time.sleep(0.01)
-    assert time.monotonic() - t0 >= 0.3
-    assert not leaving("controller", "/")
+    assert leaving("controller", "/")           # its hollow time starts now
+    assert _until_gone(leaving, "trajectory") >= 0.3
+    assert not leaving("controller", "/")       # the 0.3 s have passed for it too
     assert said[1:] == [("trajectory", "/", lost), ("controller", "/", lost)]
-    # With endpoints, a live process is leaving for as long as they show.
+    # With endpoints, a node with a live process, or none known, is leaving while they show.
     leaving = unless_hollow(_View(True), lambda n, ns: True, hollow_s=0.0, processes=processes)
+    time.sleep(ENDED_SETTLE_S)
+    assert leaving("trajectory", "/") and leaving("controller", "/")
+    time.sleep(ENDED_SETTLE_S)
     assert leaving("trajectory", "/") and leaving("controller", "/")
 
 
 def test_a_node_notes_its_predecessors_processes_when_it_connects():
     """The trajectory, once connected to a plant's /clock, knows that plant's process (here
-    this one): what its ordered departure needs should discovery lose the plant's."""
+    this one): what its ordered departure needs should the plant be killed or discovery lose
+    its departure."""
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
@@ -223,7 +275,7 @@ def test_a_node_notes_its_predecessors_processes_when_it_connects():
         while not traj.peer_processes:
             assert time.monotonic() < end, "the trajectory never connected"
             loop.spin_once(20_000_000)
-        assert traj.peer_processes == {("plant", "/"): os.getpid() & 0xFFFF}
+        assert traj.peer_processes == {("plant", "/"): {os.getpid() & 0xFFFF}}
         loop.destroy()
         plant.destroy_node()
         traj.destroy_node()

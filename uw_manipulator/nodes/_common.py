@@ -50,8 +50,10 @@ ACK_TIMEOUT_S = 8.0
 #: ... and at least this long, even when asked to stop waiting (a live subscriber's last
 #: acknowledgement is a heartbeat away, 100 ms).
 ACK_MIN_S = 0.2
-#: How often that wait looks for subscribers whose process has gone (s).
-ACK_GONE_READER_S = 0.5
+#: When that wait first looks for subscribers whose process has gone, and how often after (s):
+#: a live subscriber acknowledges within a heartbeat (100 ms) unless it is frozen.
+ACK_GONE_READER_S = 1.0
+ACK_LOOK_AGAIN_S = 0.5
 #: Why :meth:`SchemaNode.wait_for_acks` stopped waiting for a topic.
 ACK_TIMED_OUT = f"within {ACK_TIMEOUT_S:g} s"
 ACK_GIVEN_UP = "asked to stop meanwhile"
@@ -230,7 +232,7 @@ class SchemaNode(Node):
         self._steady = Clock(clock_type=STEADY)
         self._throttle: dict[str, float] = {}
         #: The processes of the nodes that publish what we take (:meth:`note_peer_processes`).
-        self.peer_processes: dict[tuple[str, str], int] = {}
+        self.peer_processes: dict[tuple[str, str], set[int]] = {}
         self._sim_tick = ClockMsg()         # reused by set_sim_time
         self._stamp = ClockMsg().clock      # reused by set_sim_time_ns
         #: Set when the node ends with the rest of its graph (the run is over): it then leaves
@@ -297,15 +299,21 @@ class SchemaNode(Node):
     def on_shutdown(self) -> None:
         """Last words before the node is destroyed (flush files, log a summary)."""
 
-    def note_peer_processes(self) -> None:
-        """Note which process each publisher of our subscriptions' topics runs in, while the
-        graph view shows them, so that a predecessor whose departure discovery loses counts as
-        gone once its process has ended (:meth:`wait_for_predecessors`)."""
+    def note_peer_processes(self, fresh: bool = False) -> None:
+        """Note which processes the publishers of our subscriptions' topics run in, while the
+        graph view shows them, so that a predecessor killed, or whose departure discovery
+        loses, counts as gone once its processes have ended (:meth:`wait_for_predecessors`).
+        ``fresh``: forget the earlier notes first (a plant started again is another process).
+        """
         try:
-            self.peer_processes.update(_peers.publisher_processes(
-                self, {s.topic_name for s in self.subscriptions}))
+            seen = _peers.publisher_processes(self, {s.topic_name for s in self.subscriptions})
         except Exception as exc:  # the view is an aid here, never a reason to fail
             self.warn_throttled("peers", f"could not look at the publishers' processes: {exc}")
+            return
+        if fresh:
+            self.peer_processes.clear()
+        for key, pids in seen.items():
+            self.peer_processes.setdefault(key, set()).update(pids)
 
     def warn_throttled(self, key: str, message: str, period: float = 1.0) -> None:
         """Log ``message`` at most once per ``period`` wall seconds for ``key``."""
@@ -500,9 +508,11 @@ class SchemaNode(Node):
         (killed: it stays matched until its lease ends, 20 s).  A node that exits right after
         its last publish would take with it whatever a lagging subscriber had not received
         yet: a reliable writer resends only while it lives.  The wait ends too once every topic
-        still unacknowledged has a subscriber whose process has gone (:mod:`._peers`; looked
-        at every :data:`ACK_GONE_READER_S`, in which live subscribers acknowledge: a
-        heartbeat is 100 ms).  ``serve()``, called between checks,
+        still unacknowledged has a reliable subscriber whose process has gone (:mod:`._peers`;
+        looked at after :data:`ACK_GONE_READER_S`, by which live subscribers have acknowledged
+        unless frozen: which subscriber holds a topic up is not known, and a frozen one sharing
+        the topic with a dead one then misses what it had not received).  ``serve()``, called
+        between checks,
         keeps the node's services answering meanwhile; the wait ends early once ``give_up()``
         is true.
         """
@@ -524,9 +534,12 @@ class SchemaNode(Node):
             pending = still
             now = time.monotonic()
             if pending and now >= look_at:
-                look_at = now + ACK_GONE_READER_S
-                gone |= _peers.topics_with_gone_readers(
-                    self, {p.topic_name for p in pending} - gone)
+                look_at = now + ACK_LOOK_AGAIN_S
+                try:
+                    gone |= _peers.topics_with_gone_readers(
+                        self, {p.topic_name for p in pending} - gone)
+                except Exception as exc:  # an aid only: the wait goes on as before
+                    self.warn_throttled("peers", f"could not look at the subscribers: {exc}")
                 if gone and all(p.topic_name in gone for p in pending):
                     why = ACK_GONE
                     break

@@ -4,26 +4,31 @@ A process killed without leaving (SIGKILL, a crash) keeps its DDS readers matche
 participant's lease ends, 20 s, and a reliable writer waiting for every reader's
 acknowledgement waits for it all that time.  Fast DDS makes each participant's GUID prefix from
 its vendor id (``01 0f``), a host id (2 bytes) and the low 16 bits of its process id (2 bytes,
-little-endian); rmw_fastrtps gives that GUID as an endpoint's gid.  A reader whose gid names
-this host and a process id no live process here has is a dead one.
+little-endian); rmw_fastrtps gives that GUID as an endpoint's gid.  A reliable reader whose gid
+names this host and a process id no process here has is a dead one.
 
-The same GUIDs name the process of each publisher a node takes from: a predecessor in the
-stop order counts as gone once that process has ended, whatever the graph view still shows of
-it (a killed node's endpoints, or the name of one whose departure discovery lost: both stay
-until the lease ends; :func:`._spin.unless_hollow`).
+The same GUIDs name the processes of each node a node takes from: a predecessor in the stop
+order whose every noted process has ended counts as gone soon after, whatever the graph view
+still shows of it (a killed node's endpoints, or the name of one whose departure discovery lost:
+both stay until the lease ends; :func:`._spin.unless_hollow`).
 
 Conservative on purpose: a gid of another vendor, of another host, or a layout that this
-process's own endpoints do not confirm names no dead reader; a live process whose pid shares
-the low 16 bits counts as the reader's.  (A reader in another pid namespace of this host, a
-container with the host's network, would count as gone.)
+process's own endpoints do not confirm names no dead process; a process whose pid shares the
+low 16 bits, or one we may not signal, counts as alive.  (A process in another pid namespace of
+this host, a container with the host's network, would count as gone.)
 """
 
 from __future__ import annotations
 
+import errno
 import os
+
+from rclpy.qos import ReliabilityPolicy
 
 #: The RTPS vendor id of eProsima (Fast DDS) at the start of a GUID prefix.
 FASTDDS_VENDOR = b"\x01\x0f"
+#: A node name rmw gives an endpoint whose node discovery has not named (yet).
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 
 def endpoint_process(gid: bytes) -> tuple[bytes, int] | None:
@@ -42,18 +47,23 @@ def _pid_max() -> int:
         return 1 << 22                  # Linux's largest
 
 
+def _exists(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (one we may not signal exists)."""
+    try:
+        os.kill(pid, 0)
+    except OSError as exc:
+        return exc.errno == errno.EPERM
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except (OSError, IndexError):
+        return True                     # not ours to read (hidepid): alive, to be safe
+
+
 def process_alive(pid_bits: int) -> bool:
-    """Whether a live (not zombie) process here has a pid whose low 16 bits are ``pid_bits``
-    (at most ``pid_max / 65536`` candidates, 64 on a default 64-bit kernel)."""
-    for pid in range(pid_bits or 0x10000, _pid_max() + 1, 0x10000):
-        try:
-            with open(f"/proc/{pid}/stat", "rb") as fh:
-                state = fh.read().rsplit(b")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue                    # no such process (or gone meanwhile)
-        if state != b"Z":
-            return True
-    return False
+    """Whether a process here has a pid whose low 16 bits are ``pid_bits`` (at most
+    ``pid_max / 65536`` candidates: 64 on a default 64-bit kernel, one where pid_max is 32768)."""
+    return any(_exists(pid) for pid in range(pid_bits or 0x10000, _pid_max() + 1, 0x10000))
 
 
 def this_host(node, topics=None) -> bytes | None:
@@ -72,29 +82,33 @@ def this_host(node, topics=None) -> bytes | None:
     return None
 
 
-def publisher_processes(node, topics) -> dict[tuple[str, str], int]:
-    """``(node name, namespace) -> pid & 0xffff`` of the publishers of ``topics`` on this host
-    that ``node``'s graph view shows now."""
+def publisher_processes(node, topics) -> dict[tuple[str, str], set[int]]:
+    """``(node name, namespace) -> {pid & 0xffff, ...}`` of the publishers of ``topics`` on
+    this host that ``node``'s graph view shows now (a name may stand for several processes:
+    a killed node and the one started again, two graphs)."""
     host = this_host(node)
-    out = {}
+    out: dict[tuple[str, str], set[int]] = {}
     if host is None:
         return out
     for topic in topics:
         for info in node.get_publishers_info_by_topic(topic):
             proc = endpoint_process(info.endpoint_gid)
-            if proc is not None and proc[0] == host:
-                out[(info.node_name, info.node_namespace)] = proc[1]
+            if proc is not None and proc[0] == host and info.node_name != UNKNOWN_NODE:
+                out.setdefault((info.node_name, info.node_namespace), set()).add(proc[1])
     return out
 
 
 def topics_with_gone_readers(node, topics) -> set[str]:
-    """The ``topics`` (ones ``node`` publishes on) with a subscriber whose process has gone."""
+    """The ``topics`` (ones ``node`` publishes on) with a reliable subscriber whose process has
+    gone (a best-effort one is never waited for)."""
     out = set()
     for topic in topics:
         host = this_host(node, [topic])
         if host is None:
             continue
         for info in node.get_subscriptions_info_by_topic(topic):
+            if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
             proc = endpoint_process(info.endpoint_gid)
             if proc is not None and proc[0] == host and not process_alive(proc[1]):
                 out.add(topic)

@@ -387,17 +387,24 @@ def has_endpoints(node, name: str, namespace: str) -> bool:
         return False
 
 
+#: A node whose every known process has ended counts as gone this long after that was first
+#: seen, while its name stays (s): time for a departure it did send to be processed, for
+#: deleting our participant meanwhile is what the stop order avoids.
+ENDED_SETTLE_S = 0.2
+
+
 def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None, processes=None):
     """``leaving(name, namespace)`` for :func:`wait_until_gone` and :func:`follow_out`, but
-    false for a node whose process, as ``processes`` knows it (``{(name, namespace): pid &
-    0xffff}``, :func:`._peers.publisher_processes`), has ended (a killed node's endpoints and
-    name stay in the graph view until its lease ends), or that has shown no endpoint for
-    ``hollow_s`` s while its name stays; ``say(name, namespace, why)`` is called once when that
-    is decided.  A node leaving as it should loses its endpoints and its name within
-    milliseconds."""
+    false for a node whose processes, as ``processes`` knows them (``{(name, namespace):
+    {pid & 0xffff, ...}}``, :func:`._peers.publisher_processes`), have all ended
+    :data:`ENDED_SETTLE_S` ago (a killed node's endpoints and name stay in the graph view
+    until its lease ends), or that has shown no endpoint for ``hollow_s`` s while its name
+    stays; ``say(name, namespace, why)`` is called once when that is decided.  A node leaving
+    as it should loses its endpoints and its name within milliseconds."""
     from uw_manipulator.nodes import _peers
 
     since: dict[tuple, float] = {}
+    ended_since: dict[tuple, float] = {}
     dropped: set[tuple] = set()
     processes = processes or {}
 
@@ -407,19 +414,24 @@ def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None, processes
         key = (name, namespace)
         if key in dropped:
             return False
-        if key in processes and not _peers.process_alive(processes[key]):
-            why = "its process has ended"
-        elif has_endpoints(node, name, namespace):
+        now = time.monotonic()
+        pids = processes.get(key)
+        if not pids or any(_peers.process_alive(p) for p in pids):
+            ended_since.pop(key, None)
+        elif now - ended_since.setdefault(key, now) >= ENDED_SETTLE_S:
+            dropped.add(key)
+            if say is not None:
+                say(name, namespace, "its process has ended")
+            return False
+        if has_endpoints(node, name, namespace):
             since.pop(key, None)
             return True
-        elif time.monotonic() - since.setdefault(key, time.monotonic()) < hollow_s:
+        if now - since.setdefault(key, now) < hollow_s:
             return True
-        else:
-            why = (f"it has had no endpoint for {hollow_s:g} s but its name stays in the graph "
-                   "(its departure was lost)")
         dropped.add(key)
         if say is not None:
-            say(name, namespace, why)
+            say(name, namespace, f"it has had no endpoint for {hollow_s:g} s but its name "
+                                 "stays in the graph (its departure was lost)")
         return False
     return still_leaving
 

@@ -139,6 +139,7 @@ class ControllerNode(SchemaNode):
         self.get_logger().info(f"sim time went back from {ns_to_s(self.last_ns):.6f} s to "
                                f"{ns_to_s(t_ns):.6f} s: a new run, controller reset")
         self.controller.reset()
+        self.note_peer_processes(fresh=True)     # the new plant is another process
         self.states.clear()
         for k in [k for k in self.refs if k > self.last_ns or k < t_ns]:
             del self.refs[k]

@@ -60,7 +60,7 @@ class RunMonitor:
         DDS participant never meets a departure being processed (see
         :func:`~uw_manipulator.nodes._spin.wait_until_gone`)."""
         ns = self.node.get_namespace()
-        # A killed node's endpoints and name stay until its lease ends: its process decides.
+        # A killed node's endpoints and name stay until its lease ends: its processes decide.
         processes = _peers.publisher_processes(
             self.node, [t for t, _ in self.node.get_topic_names_and_types()])
         ours = _spin.unless_hollow(self.node, lambda n, nsp: nsp == ns and

@@ -75,6 +75,7 @@ class TrajectoryNode(SchemaNode):
             self.get_logger().info(f"sim time went back from {ns_to_s(self.last_tick):.6f} s to "
                                    f"{ns_to_s(t_ns):.6f} s: a new run, starting over")
             self.sent.clear()
+            self.note_peer_processes(fresh=True)     # the new plant is another process
         self.last_tick = t_ns
         self.set_sim_time_ns(t_ns)
         while self.sent and self.sent[0] < t_ns:
