@@ -21,6 +21,7 @@ this host, a container with the host's network, would count as gone.)
 from __future__ import annotations
 
 import errno
+import functools
 import os
 
 from rclpy.qos import ReliabilityPolicy
@@ -39,6 +40,7 @@ def endpoint_process(gid: bytes) -> tuple[bytes, int] | None:
     return gid[2:4], int.from_bytes(gid[4:6], "little")
 
 
+@functools.cache
 def _pid_max() -> int:
     try:
         with open("/proc/sys/kernel/pid_max") as fh:
