@@ -67,18 +67,42 @@ def test_endpoint_process_reads_fast_dds_gids_only():
     assert _peers.endpoint_process(gid[:8]) is None
 
 
-def test_process_alive_for_this_process_and_not_for_a_zombie():
-    p = _zombie()
+DDS_PROCESS = """
+import rclpy
+rclpy.init()
+node = rclpy.create_node("peers_alive")
+print("up", flush=True)
+rclpy.spin(node)
+"""
+
+
+def test_process_alive_for_a_dds_process_not_a_zombie_nor_one_without_dds():
+    """A participant's process, while it lives; not once it is a zombie, nor a process that
+    runs no Fast DDS (which a dead participant's low pid bits may name: another pid of the
+    same low bits, or its own pid taken again)."""
+    z = _zombie()
+    plain = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    dds = subprocess.Popen([sys.executable, "-c", DDS_PROCESS], stdout=subprocess.PIPE,
+                           text=True, env=dict(os.environ, ROS_DOMAIN_ID=str(next_domain()),
+                                               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     try:
-        assert _peers.process_alive(os.getpid() & 0xFFFF)
-        assert _peers.process_alive(p.pid & 0xFFFF) == _others_with_bits(p.pid)
+        assert _line(dds, 60).startswith("up")
+        assert _peers.process_alive(dds.pid & 0xFFFF)
+        for p in (z, plain):
+            assert not _peers.process_alive(p.pid & 0xFFFF) or _others_with_bits(p.pid)
     finally:
-        p.wait()
+        _stop(z, plain, dds)
 
 
-def test_a_process_we_may_not_signal_is_alive():
-    """With /proc mounted hidepid, or another user's process: EPERM means it exists."""
-    assert _peers.process_alive(1)          # init: not ours to signal unless we are root
+def test_a_process_we_may_not_look_into_is_alive(monkeypatch):
+    """Another user's process, or /proc mounted hidepid: EPERM, or a /proc entry we may not
+    read, means it exists, and may run Fast DDS."""
+    import errno
+
+    def eperm(pid, sig):
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+    monkeypatch.setattr(_peers.os, "kill", eperm)
+    assert _peers.process_alive(os.getpid() & 0xFFFF)
 
 
 @pytest.fixture

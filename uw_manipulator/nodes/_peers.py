@@ -14,8 +14,9 @@ both stay until the lease ends; :func:`._spin.unless_hollow`).
 
 Conservative on purpose: a gid of another vendor, of another host, or a layout that this
 process's own endpoints do not confirm names no dead process; a process whose pid shares the
-low 16 bits, or one we may not signal, counts as alive.  (A process in another pid namespace of
-this host, a container with the host's network, would count as gone.)
+low 16 bits and that runs Fast DDS too, or one we may not signal or look into, counts as
+alive.  (A process in another pid namespace of this host, a container with the host's network,
+would count as gone.)
 """
 
 from __future__ import annotations
@@ -49,22 +50,42 @@ def _pid_max() -> int:
         return 1 << 22                  # Linux's largest
 
 
+#: What a process running Fast DDS maps (2.x, Jazzy's: libfastrtps; 3.x: libfastdds).
+FASTDDS_LIBS = (b"/libfastrtps.so", b"/libfastdds.so")
+#: ``(pid, start time) -> whether it maps Fast DDS``, for the processes looked at so far.
+_runs_dds: dict[tuple[int, bytes], bool] = {}
+
+
 def _exists(pid: int) -> bool:
-    """Whether process ``pid`` exists and is not a zombie (one we may not signal exists)."""
+    """Whether process ``pid`` exists, is not a zombie and runs Fast DDS (one we may not
+    signal or look into counts as such): another process with the same low pid bits, or one
+    that took a dead participant's pid, is then no stand-in for it."""
     try:
         os.kill(pid, 0)
     except OSError as exc:
         return exc.errno == errno.EPERM
     try:
         with open(f"/proc/{pid}/stat", "rb") as fh:
-            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+            fields = fh.read().rsplit(b")", 1)[1].split()
+        if fields[0] == b"Z":
+            return False
+        key = (pid, fields[19])                 # field 22, its start time
     except (OSError, IndexError):
         return True                     # not ours to read (hidepid): alive, to be safe
+    if key not in _runs_dds:
+        try:
+            with open(f"/proc/{pid}/maps", "rb") as fh:
+                maps = fh.read()
+        except OSError:
+            return True
+        _runs_dds[key] = any(lib in maps for lib in FASTDDS_LIBS)
+    return _runs_dds[key]
 
 
 def process_alive(pid_bits: int) -> bool:
-    """Whether a process here has a pid whose low 16 bits are ``pid_bits`` (at most
-    ``pid_max / 65536`` candidates: 64 on a default 64-bit kernel, one where pid_max is 32768)."""
+    """Whether a process here that runs Fast DDS has a pid whose low 16 bits are ``pid_bits``
+    (at most ``pid_max / 65536`` candidates: 64 on a default 64-bit kernel, one where pid_max
+    is 32768)."""
     return any(_exists(pid) for pid in range(pid_bits or 0x10000, _pid_max() + 1, 0x10000))
 
 
