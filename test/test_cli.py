@@ -287,12 +287,11 @@ def test_an_error_that_a_stop_signal_caused_is_the_interruption(monkeypatch, cap
         raise ImportError("initialization failed")
 
     monkeypatch.setattr(cli_mod, "cmd_simulate", loading_an_extension)
-    monkeypatch.setattr(cli_mod, "_stopped", False)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         assert cli_mod.main(["simulate", "--controller", "smc"]) == 130
         assert capsys.readouterr().err == "uw-manipulator simulate: interrupted\n"
-        monkeypatch.setattr(cli_mod, "_stopped", False)
+        # The next call (in this process) is not the last one's interruption.
         monkeypatch.setattr(cli_mod, "cmd_simulate", failing)
         with pytest.raises(ImportError, match="initialization failed"):
             cli_mod.main(["simulate", "--controller", "smc"])

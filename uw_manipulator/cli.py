@@ -569,6 +569,8 @@ def main(argv=None) -> int:
         # import: the node's entry point takes the signals over at once (a stop: exit 0).
         from uw_manipulator.nodes import _boot
         return _boot.run(argv[1], argv[2:])
+    global _stopped
+    _stopped = False                # this call's signals only (tests call main in-process)
     # First of all (a signal before this is lost or kills us): SIGTERM stops a graph as cleanly
     # as Ctrl-C, and a background job, which inherits SIGINT ignored, still answers Ctrl-C
     # (`run … &` then `kill -INT`: a SIGINT in the argument parsing was dropped).
