@@ -53,24 +53,20 @@ def plan(args: dict) -> list[tuple[str, str, str, list[str]]]:
             for name, exe in graphspec.graph_nodes(controller, record)]
 
 
-#: This launch's domain claim (a file lock, held as long as the launch process runs).
-_CLAIMS: list[int] = []
-
-
-def claim_domain(controller: str) -> None:
-    """Claim this launch's ROS domain as ``uw-manipulator run`` does
-    (:mod:`uw_manipulator.domainclaim`): a ``run`` or ``paper`` started on it meanwhile is
-    refused at once, and where one of those runs this launch is refused (``DomainBusy``, a
-    RuntimeError: launch prints its message and exits 1) before any node starts."""
-    if not _CLAIMS:
-        _CLAIMS.extend(domainclaim.hold([domainclaim.current_domain(None)],
-                                        f"ros2 launch uw_manipulator controller:={controller}"))
+def claim_domain(controller: str, env=None) -> None:
+    """Claim the ROS domain of this launch's nodes (``ROS_DOMAIN_ID`` of the launch context's
+    environment ``env``) as ``uw-manipulator run`` does (:mod:`uw_manipulator.domainclaim`),
+    until the launch process ends: a ``run`` or ``paper`` started on it meanwhile is refused at
+    once, and where one of those runs this launch is refused (``DomainBusy``, a RuntimeError:
+    launch prints its message and exits 1) before any node starts."""
+    domainclaim.hold_for_process(domainclaim.current_domain(None, env),
+                                 f"ros2 launch uw_manipulator controller:={controller}")
 
 
 def _nodes(context):
     args = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     graph = plan(args)
-    claim_domain(args["controller"])
+    claim_domain(args["controller"], getattr(context, "environment", None))
     return [Node(package=names.PACKAGE, executable=exe, name=name, namespace=namespace,
                  parameters=files, output="screen")
             for name, exe, namespace, files in graph]

@@ -95,6 +95,17 @@ def test_a_claim_held_without_a_block_lasts_until_released():
     assert try_claim_elsewhere(d).strip() == "claimed"
 
 
+def test_a_claim_for_the_process_is_taken_once():
+    d = next_domain()
+    try:
+        domainclaim.hold_for_process(d, "first")
+        domainclaim.hold_for_process(d, "second")        # held already: nothing happens
+        assert f"(pid {os.getpid()}: first)" in try_claim_elsewhere(d)
+    finally:
+        domainclaim.release([domainclaim._FOR_PROCESS.pop(d)])
+    assert try_claim_elsewhere(d).strip() == "claimed"
+
+
 @pytest.mark.parametrize("env,given,want", [({}, None, 0), ({"ROS_DOMAIN_ID": ""}, None, 0),
                                             ({"ROS_DOMAIN_ID": " 7 "}, None, 7),
                                             ({"ROS_DOMAIN_ID": "7"}, 3, 3)])
@@ -103,6 +114,9 @@ def test_current_domain_as_rcl_takes_it(monkeypatch, env, given, want):
     for k, v in env.items():
         monkeypatch.setenv(k, v)
     assert current_domain(given) == want
+    # The same, read from an environment given (a launch context's) instead of ours.
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    assert current_domain(given, env) == want
 
 
 def test_another_user_is_refused_too(monkeypatch):

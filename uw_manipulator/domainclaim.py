@@ -80,11 +80,12 @@ def rcl_domain_id(text: str) -> int:
     return 0 if n == _ULONG - 1 else n          # SIZE_MAX: rcl's default domain
 
 
-def current_domain(domain_id: int | None = None) -> int:
-    """``domain_id``, or the one rcl takes from the environment (``ROS_DOMAIN_ID``, 0 when
-    unset or empty: :func:`rcl_domain_id`); ValueError outside 0 .. ``MAX_DOMAIN_ID``."""
+def current_domain(domain_id: int | None = None, env=None) -> int:
+    """``domain_id``, or the one rcl takes from the environment ``env`` (default this
+    process's; ``ROS_DOMAIN_ID``, 0 when unset or empty: :func:`rcl_domain_id`); ValueError
+    outside 0 .. ``MAX_DOMAIN_ID``."""
     if domain_id is None:
-        text = os.environ.get("ROS_DOMAIN_ID", "")
+        text = (os.environ if env is None else env).get("ROS_DOMAIN_ID", "")
         domain_id = rcl_domain_id(text) if text.strip() else 0
         where = f"ROS_DOMAIN_ID={text!r}"
     else:
@@ -189,6 +190,20 @@ def hold(domains, what: str) -> list[int]:
         release(fds)
         raise
     return fds
+
+
+#: Domains this process holds for the rest of its life (:func:`hold_for_process`): fd by id.
+_FOR_PROCESS: dict[int, int] = {}
+
+
+def hold_for_process(domain_id: int, what: str) -> None:
+    """Claim ``domain_id`` until this process ends (:func:`hold`); a second call for a domain
+    this process holds so does nothing.  For the launch file: ``ros2 launch`` ends with its
+    graph, and launch_testing runs one launch after another in one pytest process, each of
+    which would otherwise find the domain held (by that process)."""
+    if int(domain_id) not in _FOR_PROCESS:
+        for fd in hold([domain_id], what):
+            _FOR_PROCESS[int(domain_id)] = fd
 
 
 def release(fds) -> None:

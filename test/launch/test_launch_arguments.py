@@ -93,9 +93,11 @@ def test_without_arguments_the_params_file_decides():
     assert "duration" not in plant and "mode" not in plant
 
 
-def test_the_launch_claims_its_domain_as_run_does(monkeypatch):
-    """While the launch holds its domain a ``run`` there is refused; a launch on a domain
-    that a ``run`` holds is refused (before any node starts) with the holder named."""
+def test_the_launch_claims_its_domain_as_run_does():
+    """While the launch holds its nodes' domain (its context's ROS_DOMAIN_ID) a ``run`` there
+    is refused; a launch on a domain that a ``run`` holds is refused (before any node starts)
+    with the holder named; a second launch in the same process (launch_testing runs them one
+    after another) takes the claim it holds already."""
     import os
 
     from graphutil import next_domain
@@ -103,15 +105,15 @@ def test_the_launch_claims_its_domain_as_run_does(monkeypatch):
     from uw_manipulator import domainclaim
 
     d = next_domain()
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
+    env = {"ROS_DOMAIN_ID": str(d)}
     with domainclaim.claimed([d], "uw-manipulator run --controller smc"):
         with pytest.raises(domainclaim.DomainBusy, match="uw-manipulator run --controller smc"):
-            LAUNCH["claim_domain"]("fsmc")
-        assert LAUNCH["_CLAIMS"] == []
-    LAUNCH["claim_domain"]("fsmc")
+            LAUNCH["claim_domain"]("fsmc", env)
     try:
+        LAUNCH["claim_domain"]("fsmc", env)
+        LAUNCH["claim_domain"]("smc", env)
         assert f"pid {os.getpid()}: ros2 launch uw_manipulator controller:=fsmc" in \
             try_claim_elsewhere(d)
     finally:
-        domainclaim.release(LAUNCH["_CLAIMS"])
-        LAUNCH["_CLAIMS"].clear()
+        domainclaim.release([domainclaim._FOR_PROCESS.pop(d)])
+    assert try_claim_elsewhere(d).strip() == "claimed"
