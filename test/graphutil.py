@@ -66,6 +66,14 @@ def next_domain() -> int:
     return d
 
 
+def use_own_domain() -> str:
+    """Point this process's ``ROS_DOMAIN_ID`` at a domain of this run's own (a launch_testing
+    test: its launch, the launch file's domain claim and the probes it makes in this process
+    all read it); the domain, as text."""
+    os.environ["ROS_DOMAIN_ID"] = str(next_domain())
+    return os.environ["ROS_DOMAIN_ID"]
+
+
 def next_domains(n: int) -> int:
     """The first of ``n`` consecutive domains of this run's block (``paper --jobs n``)."""
     first = next(_DOMAINS)

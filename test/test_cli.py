@@ -279,13 +279,22 @@ def test_an_error_that_a_stop_signal_caused_is_the_interruption(monkeypatch, cap
         try:
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(5)                               # the handler raises before this ends
-        except KeyboardInterrupt:
-            raise ImportError("initialization failed") from None
+        except KeyboardInterrupt as exc:
+            raise ImportError("initialization failed") from exc      # as pybind11 does
         raise AssertionError("no stop signal came")
 
     def failing(args):
         raise ImportError("initialization failed")
 
+    def failing_after_a_stop(args):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        except KeyboardInterrupt:
+            pass                                    # handled; then a failure of its own
+        raise RuntimeError("a clean-up that fails")
+
+    monkeypatch.setenv("UW_MANIPULATOR_SERVER", "")     # simulate is served by a warm server
     monkeypatch.setattr(cli_mod, "cmd_simulate", loading_an_extension)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -294,6 +303,10 @@ def test_an_error_that_a_stop_signal_caused_is_the_interruption(monkeypatch, cap
         # The next call (in this process) is not the last one's interruption.
         monkeypatch.setattr(cli_mod, "cmd_simulate", failing)
         with pytest.raises(ImportError, match="initialization failed"):
+            cli_mod.main(["simulate", "--controller", "smc"])
+        # An error of its own after a stop signal is still a traceback, not "interrupted".
+        monkeypatch.setattr(cli_mod, "cmd_simulate", failing_after_a_stop)
+        with pytest.raises(RuntimeError, match="a clean-up that fails"):
             cli_mod.main(["simulate", "--controller", "smc"])
     finally:
         for s, h in old.items():

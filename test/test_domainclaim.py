@@ -102,7 +102,7 @@ def test_a_claim_for_the_process_is_taken_once():
         domainclaim.hold_for_process(d, "second")        # held already: nothing happens
         assert f"(pid {os.getpid()}: first)" in try_claim_elsewhere(d)
     finally:
-        domainclaim.release([domainclaim._FOR_PROCESS.pop(d)])
+        domainclaim.release([fd for fd in [domainclaim._FOR_PROCESS.pop(d, None)] if fd])
     assert try_claim_elsewhere(d).strip() == "claimed"
 
 

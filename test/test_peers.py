@@ -90,19 +90,37 @@ def test_process_alive_for_a_dds_process_not_a_zombie_nor_one_without_dds():
         assert _peers.process_alive(dds.pid & 0xFFFF)
         for p in (z, plain):
             assert not _peers.process_alive(p.pid & 0xFFFF) or _others_with_bits(p.pid)
+        # Killed, not yet reaped: a zombie, though it was seen running Fast DDS.
+        dds.kill()
+        end = time.monotonic() + 30
+        while _peers.process_alive(dds.pid & 0xFFFF) and not _others_with_bits(dds.pid):
+            assert time.monotonic() < end, "a killed participant still counts as alive"
+            time.sleep(0.01)
     finally:
         _stop(z, plain, dds)
 
 
 def test_a_process_we_may_not_look_into_is_alive(monkeypatch):
-    """Another user's process, or /proc mounted hidepid: EPERM, or a /proc entry we may not
-    read, means it exists, and may run Fast DDS."""
+    """Another user's process, or /proc mounted hidepid: EPERM, or maps we may not read, mean
+    it exists and may run Fast DDS."""
     import errno
 
-    def eperm(pid, sig):
-        raise PermissionError(errno.EPERM, "Operation not permitted")
-    monkeypatch.setattr(_peers.os, "kill", eperm)
-    assert _peers.process_alive(os.getpid() & 0xFFFF)
+    plain = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        if _others_with_bits(plain.pid):
+            pytest.skip("another process shares the plain one's low pid bits")
+        assert not _peers.process_alive(plain.pid & 0xFFFF)     # runs no Fast DDS
+        monkeypatch.setattr(_peers, "_maps_dds", lambda pid: None if pid != "self" else True)
+        assert _peers.process_alive(plain.pid & 0xFFFF)
+        monkeypatch.undo()
+
+        def eperm(pid, sig):
+            raise PermissionError(errno.EPERM, "Operation not permitted")
+        monkeypatch.setattr(_peers.os, "kill", eperm)
+        assert _peers.process_alive(plain.pid & 0xFFFF)
+    finally:
+        monkeypatch.undo()
+        _stop(plain)
 
 
 @pytest.fixture

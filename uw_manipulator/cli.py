@@ -31,10 +31,23 @@ from uw_manipulator.domainclaim import MAX_DOMAIN_ID  # noqa: E402
 from uw_manipulator.names import CONTROLLERS, EXECUTABLES  # noqa: E402
 
 
-#: Set by the first stop signal :func:`main` took.  An error after it is the stop's doing: a
-#: KeyboardInterrupt raised while a C extension initialises comes out as its ImportError
-#: ("initialization failed", rclpy's pybind11 module in the progress monitor).
+#: Set by the first stop signal :func:`main` took.  An error after it raised from the stop's
+#: KeyboardInterrupt is the stop's doing: raised while a C extension initialises, it comes out
+#: as an ImportError ("initialization failed", rclpy's pybind11 module in the progress
+#: monitor).
 _stopped = False
+
+
+def _from_an_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised from a KeyboardInterrupt (its cause or context, at any
+    depth): pybind11 raises its "initialization failed" from the error the init raised."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _raise_interrupt(signum, frame):
@@ -140,7 +153,11 @@ class Progress:
         def make(graph):
             import gc
 
-            from uw_manipulator.nodes.monitor import RunMonitor
+            from uw_manipulator.stopsignals import signals_held
+            # Held: a stop signal raised inside rclpy's C extension as it loads would come
+            # out as an ImportError; it is delivered as the import ends (KeyboardInterrupt).
+            with signals_held():
+                from uw_manipulator.nodes.monitor import RunMonitor
             watcher = RunMonitor(self.on_stats, domain_id, namespace)
             if not gc.get_freeze_count():
                 # The imports and the watcher's rclpy live as long as this command: frozen
@@ -612,7 +629,7 @@ def _main(argv: list[str]) -> int:
         print(f"uw-manipulator {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        if _stopped:
+        if _stopped and _from_an_interrupt(exc):
             print(f"uw-manipulator {args.command}: interrupted", file=sys.stderr)
             return 130
         if isinstance(exc, (CliError, ParameterError, ValueError, OSError, BagError,

@@ -598,10 +598,7 @@ def run_graph(controller: str, params: list[str], run_dir: Path, mode: str | Non
             procs = [graph.start(*node) for node in nodes]
         plant = next(p for p in procs if p.name == names.PLANT)
         if monitor is not None:
-            # Held: a stop signal raised inside rclpy's C extension as it loads would come out
-            # as an ImportError; it is delivered as the block ends (a KeyboardInterrupt).
-            with signals_held():
-                watcher = monitor(graph)
+            watcher = monitor(graph)
 
         def tick(dt):
             if stop is not None and stop.is_set():

@@ -32,10 +32,12 @@ def stand_ins():
     try:
         import launch_ros.actions  # noqa: F401
         import launch.actions  # noqa: F401
+        real = True
+    except ImportError:
+        real = False
+    if real:
         yield
         return
-    except ImportError:
-        pass
     saved = {name: sys.modules.get(name) for name in IMPORTED}
     for name, attrs in IMPORTED.items():
         mod = types.ModuleType(name)
@@ -115,5 +117,5 @@ def test_the_launch_claims_its_domain_as_run_does():
         assert f"pid {os.getpid()}: ros2 launch uw_manipulator controller:=fsmc" in \
             try_claim_elsewhere(d)
     finally:
-        domainclaim.release([domainclaim._FOR_PROCESS.pop(d)])
+        domainclaim.release([fd for fd in [domainclaim._FOR_PROCESS.pop(d, None)] if fd])
     assert try_claim_elsewhere(d).strip() == "claimed"

@@ -18,7 +18,7 @@ import launch_testing  # noqa: E402
 import launch_testing.actions  # noqa: E402
 import launch_testing.asserts  # noqa: E402
 from ament_index_python.packages import get_package_share_directory  # noqa: E402
-from launch.actions import IncludeLaunchDescription  # noqa: E402
+from launch.actions import IncludeLaunchDescription, SetEnvironmentVariable  # noqa: E402,E501
 from launch.launch_description_sources import PythonLaunchDescriptionSource  # noqa: E402
 
 SHARE = get_package_share_directory("uw_manipulator")
@@ -29,7 +29,11 @@ with open(os.path.join(SHARE, "config", "paper.yaml")) as src, open(BAD, "w") as
 
 @pytest.mark.launch_test
 def generate_test_description():
+    from graphutil import use_own_domain
+
+    domain = use_own_domain()     # the nodes' and the launch file's claim
     return launch.LaunchDescription([
+        SetEnvironmentVariable("ROS_DOMAIN_ID", domain),
         IncludeLaunchDescription(
             PythonLaunchDescriptionSource(os.path.join(SHARE, "launch",
                                                        "uw_manipulator.launch.py")),

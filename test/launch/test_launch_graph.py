@@ -20,7 +20,7 @@ import launch_testing  # noqa: E402
 import launch_testing.actions  # noqa: E402
 import launch_testing.asserts  # noqa: E402
 from ament_index_python.packages import get_package_share_directory  # noqa: E402
-from launch.actions import IncludeLaunchDescription  # noqa: E402
+from launch.actions import IncludeLaunchDescription, SetEnvironmentVariable  # noqa: E402,E501
 from launch.launch_description_sources import PythonLaunchDescriptionSource  # noqa: E402
 from launch_testing_ros import WaitForTopics  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -37,7 +37,11 @@ NODES = ("plant", "trajectory", "fsmc_controller", "recorder")
 def generate_test_description():
     launch_file = os.path.join(get_package_share_directory("uw_manipulator"), "launch",
                                "uw_manipulator.launch.py")
+    from graphutil import use_own_domain
+
+    domain = use_own_domain()     # the nodes', the claim's and WaitForTopics'
     return launch.LaunchDescription([
+        SetEnvironmentVariable("ROS_DOMAIN_ID", domain),
         IncludeLaunchDescription(
             PythonLaunchDescriptionSource(launch_file),
             launch_arguments={"controller": "fsmc", "duration": str(DURATION),

@@ -50,10 +50,29 @@ def _pid_max() -> int:
         return 1 << 22                  # Linux's largest
 
 
-#: What a process running Fast DDS maps (2.x, Jazzy's: libfastrtps; 3.x: libfastdds).
-FASTDDS_LIBS = (b"/libfastrtps.so", b"/libfastdds.so")
-#: ``(pid, start time) -> whether it maps Fast DDS``, for the processes looked at so far.
-_runs_dds: dict[tuple[int, bytes], bool] = {}
+#: What a process running Fast DDS maps (2.x, Jazzy's: libfastrtps; 3.x: libfastdds; a wheel's
+#: copy may carry a hash in its name).
+FASTDDS_LIBS = (b"/libfastrtps", b"/libfastdds")
+#: The processes seen to map Fast DDS: ``(pid, start time)`` (not the others: one looked at
+#: before it loaded Fast DDS may load it later).
+_runs_dds: set[tuple[int, bytes]] = set()
+
+
+def _maps_dds(pid) -> bool | None:
+    """Whether process ``pid`` ("self" too) maps Fast DDS; None if we may not look."""
+    try:
+        with open(f"/proc/{pid}/maps", "rb") as fh:
+            maps = fh.read()
+    except OSError:
+        return None
+    return any(lib in maps for lib in FASTDDS_LIBS)
+
+
+@functools.cache
+def _maps_tell() -> bool:
+    """Whether a process's maps say if it runs Fast DDS: ours does (we are a participant) and
+    they name it; a Fast DDS linked in statically or renamed leaves the check off."""
+    return bool(_maps_dds("self"))
 
 
 def _exists(pid: int) -> bool:
@@ -72,14 +91,13 @@ def _exists(pid: int) -> bool:
         key = (pid, fields[19])                 # field 22, its start time
     except (OSError, IndexError):
         return True                     # not ours to read (hidepid): alive, to be safe
-    if key not in _runs_dds:
-        try:
-            with open(f"/proc/{pid}/maps", "rb") as fh:
-                maps = fh.read()
-        except OSError:
-            return True
-        _runs_dds[key] = any(lib in maps for lib in FASTDDS_LIBS)
-    return _runs_dds[key]
+    if key in _runs_dds or not _maps_tell():
+        return True
+    dds = _maps_dds(pid)
+    if dds is None or dds:
+        _runs_dds.add(key)
+        return True
+    return False
 
 
 def process_alive(pid_bits: int) -> bool:
