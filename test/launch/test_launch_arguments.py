@@ -95,9 +95,35 @@ def test_without_arguments_the_params_file_decides():
     assert "duration" not in plant and "mode" not in plant
 
 
+class _Context:
+    """What ``_nodes`` reads of a launch context: the arguments and the environment."""
+
+    def __init__(self, args: dict, env: dict):
+        self.args, self.environment = args, env
+
+
+def _nodes(context):
+    """The launch file's OpaqueFunction, with stand-ins for LaunchConfiguration and Node
+    (whatever launch is installed): the node actions' arguments it would return."""
+    g = LAUNCH["_nodes"].__globals__
+    saved = {k: g[k] for k in ("LaunchConfiguration", "Node")}
+
+    class Configuration:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, ctx):
+            return ctx.args[self.name]
+    g["LaunchConfiguration"], g["Node"] = Configuration, lambda **kw: kw
+    try:
+        return g["_nodes"](context)
+    finally:
+        g.update(saved)
+
+
 def test_the_launch_claims_its_domain_as_run_does():
     """While the launch holds its nodes' domain (its context's ROS_DOMAIN_ID) a ``run`` there
-    is refused; a launch on a domain that a ``run`` holds is refused (before any node starts)
+    is refused; a launch on a domain that a ``run`` holds is refused before any node starts,
     with the holder named; a second launch in the same process (launch_testing runs them one
     after another) takes the claim it holds already."""
     import os
@@ -107,15 +133,16 @@ def test_the_launch_claims_its_domain_as_run_does():
     from uw_manipulator import domainclaim
 
     d = next_domain()
-    env = {"ROS_DOMAIN_ID": str(d)}
+    context = _Context(dict(DEFAULTS), {"ROS_DOMAIN_ID": str(d)})
     with domainclaim.claimed([d], "uw-manipulator run --controller smc"):
         with pytest.raises(domainclaim.DomainBusy, match="uw-manipulator run --controller smc"):
-            LAUNCH["claim_domain"]("fsmc", env)
+            _nodes(context)
     try:
-        LAUNCH["claim_domain"]("fsmc", env)
-        LAUNCH["claim_domain"]("smc", env)
+        nodes = _nodes(context)
+        assert [n["name"] for n in nodes] == ["trajectory", "fsmc_controller", "plant"]
         assert f"pid {os.getpid()}: ros2 launch uw_manipulator controller:=fsmc" in \
             try_claim_elsewhere(d)
+        assert len(_nodes(_Context({**DEFAULTS, "controller": "smc"}, context.environment)))
     finally:
         domainclaim.release([fd for fd in [domainclaim._FOR_PROCESS.pop(d, None)] if fd])
     assert try_claim_elsewhere(d).strip() == "claimed"
