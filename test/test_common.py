@@ -21,6 +21,10 @@ def test_a_slow_teardown_says_where_its_time_went():
     assert slow_teardown("plant", phases) == ("[plant] teardown took 3.75 s: predecessors "
                                               "0.10 s, clean-up 0.05 s, acknowledgements 3.60 s")
     assert slow_teardown("plant", phases[:3] + [("", 10.9)]) is None
+    steps = [("the services", 0.0), ("the node", 0.01), ("rclpy's shutdown", 2.21), ("", 2.25)]
+    assert slow_teardown("plant", steps, stage="destroying") == (
+        "[plant] destroying took 2.25 s: the services 0.01 s, the node 2.20 s, rclpy's "
+        "shutdown 0.04 s")
 
 
 def test_parameters_fixed_at_start_are_read_only():

@@ -719,14 +719,15 @@ def run_node(factory, args=None, name: str | None = None, signal_code: int = 0,
     return signal_code if signalled and code == 0 else code
 
 
-def slow_teardown(name: str, phases, limit: float = SLOW_TEARDOWN_S) -> str | None:
-    """A line saying where a teardown longer than ``limit`` s went, else None: ``phases`` are
+def slow_teardown(name: str, phases, limit: float = SLOW_TEARDOWN_S,
+                  stage: str = "teardown") -> str | None:
+    """A line saying where a ``stage`` longer than ``limit`` s went, else None: ``phases`` are
     ``(what, start)`` in order, the last one's start being the end (monotonic s).  A rare slow
     stop (3.6 s once in a soak of 50, the eighth session's too) is told that way."""
     total = phases[-1][1] - phases[0][1]
     if total <= limit:
         return None
-    return (f"[{name}] teardown took {total:.2f} s: "
+    return (f"[{name}] {stage} took {total:.2f} s: "
             + ", ".join(f"{what} {t1 - t0:.2f} s"
                         for (what, t0), (_, t1) in zip(phases, phases[1:])))
 
@@ -771,15 +772,25 @@ def _teardown(node: SchemaNode, loop, code: int, stop: _spin.SignalStop,
     # participant) and rclpy's shutdown, nothing after: armed over the interpreter's exit too,
     # it once turned a finished teardown's exit 0 into 1 on a loaded machine.
     faulthandler.dump_traceback_later(TEARDOWN_GUARD_S, exit=True)
+    name = node.get_name()
+    steps = [("the last requests", time.monotonic())]
     try:
         if serve is not None:
             serve()             # the last requests that reached us get their answer
+        steps.append(("the services", time.monotonic()))
         for srv in list(node.services):
             node.destroy_service(srv)
+        steps.append(("the wait set", time.monotonic()))
         if loop is not None:
             loop.destroy()
+        steps.append(("the node", time.monotonic()))
         node.destroy_node()
+        steps.append(("rclpy's shutdown", time.monotonic()))
         rclpy.try_shutdown()
+        steps.append(("", time.monotonic()))
     finally:
         faulthandler.cancel_dump_traceback_later()
+    slow = slow_teardown(name, steps, stage="destroying")
+    if slow:
+        print(slow, flush=True)
     return code
