@@ -512,9 +512,8 @@ class SchemaNode(Node):
         looked at after :data:`ACK_GONE_READER_S`, by which live subscribers have acknowledged
         unless frozen: which subscriber holds a topic up is not known, and a frozen one sharing
         the topic with a dead one then misses what it had not received).  ``serve()``, called
-        between checks,
-        keeps the node's services answering meanwhile; the wait ends early once ``give_up()``
-        is true.
+        between checks, keeps the node's services answering meanwhile; the wait ends early once
+        ``give_up()`` is true.
         """
         start = time.monotonic()
         end = start + timeout

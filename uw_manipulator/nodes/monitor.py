@@ -61,8 +61,11 @@ class RunMonitor:
         :func:`~uw_manipulator.nodes._spin.wait_until_gone`)."""
         ns = self.node.get_namespace()
         # A killed node's endpoints and name stay until its lease ends: its processes decide.
-        processes = _peers.publisher_processes(
-            self.node, [t for t, _ in self.node.get_topic_names_and_types()])
+        try:
+            processes = _peers.publisher_processes(
+                self.node, [t for t, _ in self.node.get_topic_names_and_types()])
+        except Exception:  # an aid only: the names decide then, as before
+            processes = {}
         ours = _spin.unless_hollow(self.node, lambda n, nsp: nsp == ns and
                                    names.stop_rank(n) is not None, processes=processes)
         _spin.wait_until_gone(self.node, ours, timeout, settle)
