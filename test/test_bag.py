@@ -536,12 +536,12 @@ def test_a_player_waiting_for_subscribers_says_what_for(graph, recorded):
     at ``startup_timeout`` it plays without them, saying so (it had waited 30 s in silence
     for topics no follower reads)."""
     p = graph.node("player", "-p", f"bag:={recorded}", "-p", "wait_for_subscribers:=1",
-                   "-p", "topics:=['/joint_states']", "-p", "startup_timeout:=6.0",
+                   "-p", "topics:=['/joint_states']", "-p", "startup_timeout:=3.5",
                    "-p", "rate:=8.0")
     assert p.wait(60) == 0, p.text()
     text = p.text()
-    assert "waiting for 1 subscriber(s) on /joint_states (at most startup_timeout=6 s" in text
-    assert "playing without 1 subscriber(s) on /joint_states after startup_timeout=6 s" in text
+    assert "waiting for 1 subscriber(s) on /joint_states (at most startup_timeout=3.5 s" in text
+    assert "playing without 1 subscriber(s) on /joint_states after startup_timeout=3.5 s" in text
     assert "played " in text, text
 
 
