@@ -15,7 +15,7 @@ from rclpy.context import Context
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32
 
-from graphutil import next_domain
+from graphutil import next_domain, wait_until
 from uw_manipulator.nodes import _peers
 
 TOPIC = "/peers_probe"
@@ -45,13 +45,12 @@ rclpy.spin(node)
 def _zombie():
     """A child that has exited and is not reaped yet (wait() it afterwards)."""
     p = subprocess.Popen([sys.executable, "-c", "pass"])
-    end = time.monotonic() + 30
-    while True:
+
+    def exited():
         with open(f"/proc/{p.pid}/stat") as fh:
-            if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
-                return p
-        assert time.monotonic() < end
-        time.sleep(0.01)
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+    assert wait_until(exited, 30)
+    return p
 
 
 def _others_with_bits(pid: int) -> bool:
@@ -92,10 +91,9 @@ def test_process_alive_for_a_dds_process_not_a_zombie_nor_one_without_dds():
             assert not _peers.process_alive(p.pid & 0xFFFF) or _others_with_bits(p.pid)
         # Killed, not yet reaped: a zombie, though it was seen running Fast DDS.
         dds.kill()
-        end = time.monotonic() + 30
-        while _peers.process_alive(dds.pid & 0xFFFF) and not _others_with_bits(dds.pid):
-            assert time.monotonic() < end, "a killed participant still counts as alive"
-            time.sleep(0.01)
+        assert wait_until(lambda: not _peers.process_alive(dds.pid & 0xFFFF)
+                          or _others_with_bits(dds.pid), 30), \
+            "a killed participant still counts as alive"
     finally:
         _stop(z, plain, dds)
 
@@ -230,10 +228,8 @@ def test_publisher_processes_names_each_writers_processes(node):
     try:
         assert all(_line(w, 30).startswith("up") for w in writers)
         want = {("peers_writer", "/"): {w.pid & 0xFFFF for w in writers}}
-        end = time.monotonic() + 30
-        while _peers.publisher_processes(node, [topic]) != want:
-            assert time.monotonic() < end, node.get_publishers_info_by_topic(topic)
-            time.sleep(0.02)
+        assert wait_until(lambda: _peers.publisher_processes(node, [topic]) == want, 30,
+                          0.02), node.get_publishers_info_by_topic(topic)
     finally:
         _stop(*writers)
 

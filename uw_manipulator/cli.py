@@ -31,16 +31,11 @@ from uw_manipulator.domainclaim import MAX_DOMAIN_ID  # noqa: E402
 from uw_manipulator.names import CONTROLLERS, EXECUTABLES  # noqa: E402
 
 
-#: Set by the first stop signal :func:`main` took.  An error after it raised from the stop's
-#: KeyboardInterrupt is the stop's doing: raised while a C extension initialises, it comes out
-#: as an ImportError ("initialization failed", rclpy's pybind11 module in the progress
-#: monitor).
-_stopped = False
-
-
 def _from_an_interrupt(exc: BaseException) -> bool:
     """Whether ``exc`` was raised from a KeyboardInterrupt (its cause or context, at any
-    depth): pybind11 raises its "initialization failed" from the error the init raised."""
+    depth), that is from a stop signal: raised while a C extension initialises, the
+    interrupt comes out as the extension's ImportError ("initialization failed": pybind11
+    raises it from the error the init raised; rclpy's, in the progress monitor)."""
     seen = set()
     while exc is not None and id(exc) not in seen:
         if isinstance(exc, KeyboardInterrupt):
@@ -51,8 +46,6 @@ def _from_an_interrupt(exc: BaseException) -> bool:
 
 
 def _raise_interrupt(signum, frame):
-    global _stopped
-    _stopped = True
     raise KeyboardInterrupt
 
 
@@ -586,13 +579,11 @@ def main(argv=None) -> int:
         # import: the node's entry point takes the signals over at once (a stop: exit 0).
         from uw_manipulator.nodes import _boot
         return _boot.run(argv[1], argv[2:])
-    global _stopped
-    _stopped = False                # this call's signals only (tests call main in-process)
     # First of all (a signal before this is lost or kills us): SIGTERM stops a graph as cleanly
     # as Ctrl-C, and a background job, which inherits SIGINT ignored, still answers Ctrl-C
     # (`run … &` then `kill -INT`: a SIGINT in the argument parsing was dropped).
     signal.signal(signal.SIGTERM, _raise_interrupt)
-    signal.signal(signal.SIGINT, _raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return _main(argv)
     except KeyboardInterrupt:       # before a command took the signals over (its imports)
@@ -629,7 +620,7 @@ def _main(argv: list[str]) -> int:
         print(f"uw-manipulator {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        if _stopped and _from_an_interrupt(exc):
+        if _from_an_interrupt(exc):
             print(f"uw-manipulator {args.command}: interrupted", file=sys.stderr)
             return 130
         if isinstance(exc, (CliError, ParameterError, ValueError, OSError, BagError,

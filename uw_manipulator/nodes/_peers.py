@@ -142,11 +142,11 @@ def publisher_processes(node, topics) -> dict[tuple[str, str], set[int]]:
 def topics_with_gone_readers(node, topics) -> set[str]:
     """The ``topics`` (ones ``node`` publishes on) with a reliable subscriber whose process has
     gone (a best-effort one is never waited for)."""
+    host = this_host(node)
     out = set()
+    if host is None:
+        return out
     for topic in topics:
-        host = this_host(node, [topic])
-        if host is None:
-            continue
         for info in node.get_subscriptions_info_by_topic(topic):
             if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
                 continue

@@ -406,7 +406,7 @@ def unless_hollow(node, leaving, hollow_s: float = HOLLOW_S, say=None, processes
     since: dict[tuple, float] = {}
     ended_since: dict[tuple, float] = {}
     dropped: set[tuple] = set()
-    processes = processes or {}
+    processes = {} if processes is None else processes     # the caller's, as it grows
 
     def still_leaving(name, namespace) -> bool:
         if not leaving(name, namespace):
